@@ -2,15 +2,14 @@
 //! shows): every scenario of `sim/scenarios/faults/`, one after the other in this process, on
 //! the in-process bus in virtual time. Each row is held to its stated bounds
 //! (`rollator_world::matrix`): detection within the configured bound plus 10 ms, standstill
-//! within the detection (or the drive's own watchdog) plus the stop's ramp plus 150 ms, no
-//! deceleration above the stop's own plus 20 %, no band violation above 20 mm, and a flight
-//! recording of the stop with nothing lost that covers it.
+//! within the detection (or the drive's own watchdog) plus the stop's ramp plus 250 ms, no
+//! deceleration above the stop's own (a quick stop: the drives' ramp plus 2.5 %), no band
+//! violation above 20 mm, and a flight recording of the stop with nothing lost that covers it.
 //!
 //! Where a fault leaves a drive unpowered (its fault state, a reboot, the master's disabling
-//! of a drive whose heartbeat it lost), the drive ramps its wheel to zero and then lets it go:
-//! the wheel rolls under the user's push, which the emulator models and the robot has no brake
-//! against. Those rows are held to every bound but the standstill and the robot holding still
-//! after it, and to the fact that an unpowered wheel is the cause (see docs/faults.md).
+//! of a drive whose heartbeat it lost), the drive's holding brake keeps the wheel against the
+//! user's push: those rows are held to every bound too, and to the fact that a drive was left
+//! unpowered (see docs/faults.md).
 //!
 //! The program killed (SIGKILL) and stopped (SIGTERM) are process-level faults, tested on vcan
 //! with the `rollator run` binary in `tests/vcan_robot.rs`
@@ -51,18 +50,13 @@ fn every_fault_of_the_matrix_stops_the_robot_within_its_bounds() {
         let kind = scenario.faults()[0].kind;
         let (row, _) =
             matrix::run_scenario(file, &work).unwrap_or_else(|e| panic!("{}: {e}", file.display()));
-        let mut problems = row.problems();
-        if leaves_a_drive_unpowered(&kind) {
-            if row.unpowered.is_empty() {
-                failures.push(format!(
-                    "{}: expected a drive left unpowered, none was (update the test and docs/faults.md)",
-                    row.fault
-                ));
-            }
-            // The stop itself is held to its bounds; what follows it is the free wheel's.
-            problems.retain(|p| !p.contains("standstill") && !p.contains("after standing still"));
+        if leaves_a_drive_unpowered(&kind) && row.unpowered.is_empty() {
+            failures.push(format!(
+                "{}: expected a drive left unpowered (its brake holding), none was (update the test and docs/faults.md)",
+                row.fault
+            ));
         }
-        for problem in problems {
+        for problem in row.problems() {
             failures.push(format!("{}: {problem}", row.fault));
         }
         rows.push(row);

@@ -18,6 +18,7 @@ use crate::constraints::{COLLISION, DistanceConstraints, FALL};
 use crate::feet::{FeetEstimator, FeetStatus, FeetUpdate};
 use crate::filter::Butterworth3;
 use crate::kinematics::DiffDrive;
+use crate::pacing::StopPacer;
 use crate::policy::Switching;
 use crate::supervisor::{Correction, Supervisor};
 use crate::types::{
@@ -63,6 +64,8 @@ pub struct Controller {
     pub(crate) distance_rate: Butterworth3,
     pub(crate) held_distance_rate: f64,
     pub(crate) last_measurement: Option<(Instant, f64)>,
+    // The measured twists of the last cycles, which pace every controlled stop.
+    pub(crate) pacer: StopPacer,
 }
 
 impl Controller {
@@ -88,6 +91,7 @@ impl Controller {
             distance_rate: filter,
             held_distance_rate: 0.0,
             last_measurement: None,
+            pacer: StopPacer::default(),
             config,
         })
     }
@@ -106,6 +110,26 @@ impl Controller {
     pub fn set_policy(&mut self, policy: Policy) {
         self.config.policy = policy;
         self.switching.release();
+    }
+
+    /// One cycle of a controlled stop from `command` (the twist sent last cycle) over `dt`
+    /// seconds: toward zero at `limits.stop_deceleration` / `stop_yaw_deceleration`, paced by
+    /// the measured deceleration of the last cycles' odometry so that the robot itself never
+    /// decelerates harder than the limits (see [`crate::pacing`]'s constants). Pass
+    /// `odometry_measured = false` when this cycle's odometry was not a fresh measurement: the
+    /// plain ramp then.
+    pub fn stop_ramp(&self, command: Twist, dt: f64, odometry_measured: bool) -> Twist {
+        let limits = &self.config.limits;
+        let allowed = self.pacer.allowed_changes(
+            command,
+            [limits.stop_deceleration, limits.stop_yaw_deceleration],
+            dt,
+            odometry_measured,
+        );
+        Twist::new(
+            toward_zero(command.v, allowed[0]),
+            toward_zero(command.omega, allowed[1]),
+        )
     }
 
     /// The differential-drive kinematics in use.
@@ -135,6 +159,7 @@ impl Controller {
         let dt = self.period(input.now, &mut stop);
         let (nominal, nominal_change) = self.nominal(input, dt, &mut stop);
         let odometry = self.odometry(input, &mut stop);
+        self.pacer.record(self.elapsed.as_secs_f64(), odometry);
         let feet = self
             .feet
             .update(input.feet.as_ref(), odometry, input.now, dt);
@@ -313,17 +338,15 @@ impl Controller {
                 .clamp(-limits.max_yaw_rate, limits.max_yaw_rate),
         );
         if stop.0.is_some() {
+            let allowed = self.pacer.allowed_changes(
+                self.previous_applied,
+                [limits.stop_deceleration, limits.stop_yaw_deceleration],
+                dt,
+                true,
+            );
             command = Twist::new(
-                stop_ramp(
-                    self.previous_applied.v,
-                    command.v,
-                    limits.stop_deceleration * dt,
-                ),
-                stop_ramp(
-                    self.previous_applied.omega,
-                    command.omega,
-                    limits.stop_yaw_deceleration * dt,
-                ),
+                stop_ramp(self.previous_applied.v, command.v, allowed[0]),
+                stop_ramp(self.previous_applied.omega, command.omega, allowed[1]),
             );
             // Restart from the stopped state, not from a velocity the user never got.
             self.admittance.set_twist(command);
@@ -410,14 +433,19 @@ impl Controller {
     }
 }
 
+/// Moves `value` toward zero by at most `max_change`.
+fn toward_zero(value: f64, max_change: f64) -> f64 {
+    if value > 0.0 {
+        (value - max_change).max(0.0)
+    } else {
+        (value + max_change).min(0.0)
+    }
+}
+
 /// Moves `previous` toward zero by at most `max_change`, but never commands more than `target`
 /// when that is already closer to zero in the same direction.
 fn stop_ramp(previous: f64, target: f64, max_change: f64) -> f64 {
-    let ramped = if previous > 0.0 {
-        (previous - max_change).max(0.0)
-    } else {
-        (previous + max_change).min(0.0)
-    };
+    let ramped = toward_zero(previous, max_change);
     if target.signum() == ramped.signum() && target.abs() < ramped.abs() {
         target
     } else {

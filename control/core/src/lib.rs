@@ -115,6 +115,7 @@ mod controller;
 mod feet;
 mod filter;
 mod kinematics;
+pub mod pacing;
 mod policy;
 pub mod state;
 mod supervisor;

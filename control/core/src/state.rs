@@ -50,6 +50,7 @@ use crate::controller::Controller;
 use crate::feet::FeetEstimator;
 use crate::filter::Butterworth3;
 use crate::kinematics::DiffDrive;
+use crate::pacing::StopPacer;
 use crate::policy::Switching;
 use crate::supervisor::Supervisor;
 use crate::types::Twist;
@@ -226,6 +227,7 @@ struct Fields<'a> {
     held_distance_rate: f64,
     #[serde(with = "optional_stamped_value")]
     last_measurement: Option<(Instant, f64)>,
+    pacer: &'a StopPacer,
 }
 
 /// The controller's fields, owned for reading.
@@ -248,6 +250,9 @@ struct OwnedFields {
     held_distance_rate: f64,
     #[serde(with = "optional_stamped_value")]
     last_measurement: Option<(Instant, f64)>,
+    // Absent from states saved before the stop was paced: an empty history.
+    #[serde(default)]
+    pacer: StopPacer,
 }
 
 /// A controller's state ready to be serialised, its instants against `epoch`
@@ -276,6 +281,7 @@ impl Serialize for SavedController<'_> {
             distance_rate: c.distance_rate,
             held_distance_rate: c.held_distance_rate,
             last_measurement: c.last_measurement,
+            pacer: &c.pacer,
         };
         on_epoch(self.epoch, || fields.serialize(s))
     }
@@ -335,6 +341,7 @@ impl<'de> Deserialize<'de> for RestoredController {
             distance_rate: f.distance_rate,
             held_distance_rate: f.held_distance_rate,
             last_measurement: f.last_measurement,
+            pacer: f.pacer,
         }))
     }
 }

@@ -337,8 +337,14 @@ impl ControlCycle {
         let input = step_input(force, moment, feet, odometry, start);
         let report = self.controller.step(&input);
 
-        let (twist, wheels) =
-            command_after_step(&self.controller, &report, following, self.last_command, dt);
+        let (twist, wheels) = command_after_step(
+            &self.controller,
+            &report,
+            following,
+            self.last_command,
+            dt,
+            !stale.odometry,
+        );
         self.last_command = twist;
         let at_rest = twist == Twist::default();
         let mut controller_reset = armed.then_some(ResetPoint::BeforeStep);
@@ -510,32 +516,22 @@ fn step_input(
 }
 
 /// The twist and wheel speeds a cycle sends after the controller's step: the controller's own
-/// command while following, otherwise the stop ramp from `last_command` at the configured
-/// decelerations over this cycle's period `dt` (bounded by `max_time_step`). The one place
-/// that decides it, for the cycle and for [`crate::CycleReplay`].
+/// command while following, otherwise the controller's stop ramp from `last_command` over this
+/// cycle's period `dt` (bounded by `max_time_step`), paced by the measured deceleration unless
+/// this cycle's odometry was stale. The one place that decides it, for the cycle and for
+/// [`crate::CycleReplay`].
 pub(crate) fn command_after_step(
     controller: &Controller,
     report: &StepReport,
     following: bool,
     last_command: Twist,
     dt: f64,
+    odometry_measured: bool,
 ) -> (Twist, WheelSpeeds) {
     if following {
         return (report.applied, report.wheels);
     }
-    let limits = controller.config().limits;
     let ramp_dt = dt.min(controller.config().max_time_step);
-    let twist = Twist::new(
-        toward_zero(last_command.v, limits.stop_deceleration * ramp_dt),
-        toward_zero(last_command.omega, limits.stop_yaw_deceleration * ramp_dt),
-    );
+    let twist = controller.stop_ramp(last_command, ramp_dt, odometry_measured);
     (twist, controller.drive().wheel_speeds(twist))
-}
-
-fn toward_zero(value: f64, max_change: f64) -> f64 {
-    if value > 0.0 {
-        (value - max_change).max(0.0)
-    } else {
-        (value + max_change).min(0.0)
-    }
 }

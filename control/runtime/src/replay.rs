@@ -101,8 +101,14 @@ impl CycleReplay {
             s.controller.reset();
         }
         let report = s.controller.step(&record.input);
-        let (twist, command): (Twist, WheelSpeeds) =
-            command_after_step(&s.controller, &report, record.followed, s.last_command, dt);
+        let (twist, command): (Twist, WheelSpeeds) = command_after_step(
+            &s.controller,
+            &report,
+            record.followed,
+            s.last_command,
+            dt,
+            !record.stale.odometry,
+        );
         s.last_command = twist;
         if record.controller_reset == Some(ResetPoint::AfterStep) {
             s.controller.reset();

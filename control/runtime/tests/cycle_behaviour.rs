@@ -144,12 +144,13 @@ fn stale_handle_forces_ramp_to_zero_and_resume_from_rest_when_fresh() {
         "stale after {first_stale} cycles"
     );
     let stopped_at = stopped_at.expect("came to rest");
-    // Ramp at limits.stop_deceleration (1 m/s^2 by default).
+    // Ramp at limits.stop_deceleration (1 m/s^2 by default), paced at 90 % of it by the
+    // measured deceleration: with ideal wheels the ramp waits about three cycles in twenty.
     let ramp_cycles = stopped_at - first_stale;
     let expected = (moving.controller.applied.v / 1.0 * 1000.0) as usize;
     assert!(
-        ramp_cycles.abs_diff(expected) <= 2,
-        "ramp took {ramp_cycles} cycles, expected about {expected}"
+        (expected - 2..=expected * 120 / 100).contains(&ramp_cycles),
+        "ramp took {ramp_cycles} cycles, expected {expected} to 20 % more"
     );
 
     // Fresh again: back to running, from rest (the controller was reset).
@@ -471,11 +472,12 @@ fn fault_stop_ramps_at_the_stop_deceleration_and_latches_until_cleared_and_rearm
         "drives stay enabled during the ramp"
     );
     let ramp_cycles = 1 + ramp_to_rest(&mut rig, fault);
-    // limits.stop_deceleration is 1 m/s^2 by default: v / 1.0 seconds at 1 kHz.
+    // limits.stop_deceleration is 1 m/s^2 by default: v / 1.0 seconds at 1 kHz, paced at 90 %
+    // of it by the measured deceleration (ideal wheels: about three cycles of waiting in twenty).
     let expected = (moving.controller.applied.v / 1.0 * 1000.0) as usize;
     assert!(
-        ramp_cycles.abs_diff(expected) <= 2,
-        "ramp took {ramp_cycles} cycles, expected about {expected}"
+        (expected - 2..=expected * 120 / 100).contains(&ramp_cycles),
+        "ramp took {ramp_cycles} cycles, expected {expected} to 20 % more"
     );
     // Latched: a push, an arm, time: nothing moves.
     rig.driver.control.arm();
@@ -609,4 +611,80 @@ fn the_sinks_time_counts_into_execution_and_overruns() {
     assert_eq!(rig.cycle.overruns(), 4);
     assert_eq!(states[2], RuntimeState::Running);
     assert_eq!(states[3], RuntimeState::Latched(RuntimeStop::Overruns));
+}
+
+/// A drive's velocity loop as the robot sees it: the wheel follows the command through a PI
+/// loop (crossover 40 rad/s, integral corner at a fifth of it, as the emulated drives are
+/// tuned), integrated in 0.1 ms steps over each 1 ms period.
+struct PiWheel {
+    speed: f64,
+    integral: f64,
+}
+
+impl PiWheel {
+    const CROSSOVER: f64 = 40.0;
+
+    fn at(speed: f64) -> Self {
+        Self {
+            speed,
+            integral: 0.0,
+        }
+    }
+
+    fn follow(&mut self, command: f64) {
+        let w = Self::CROSSOVER;
+        for _ in 0..10 {
+            let error = command - self.speed;
+            self.integral += error * 1e-4;
+            self.speed += (w * error + w * w / 5.0 * self.integral) * 1e-4;
+        }
+    }
+}
+
+/// The largest drop of `speeds` (one per millisecond) over any 20 ms, m/s^2.
+fn largest_deceleration(speeds: &[f64]) -> f64 {
+    speeds
+        .windows(21)
+        .map(|w| (w[0] - w[20]) / 0.02)
+        .fold(0.0, f64::max)
+}
+
+#[test]
+fn a_stop_decelerates_the_wheels_no_harder_than_the_limit_though_their_loop_lags_the_ramp() {
+    let (mut rig, moving) = moving_rig();
+    let start = moving.controller.applied.v;
+    // The same stop on the same wheel, the command ramped plainly at 1 m/s^2.
+    let mut plain = PiWheel::at(start);
+    let plain_speeds: Vec<f64> = (1..=800)
+        .map(|k| {
+            plain.follow((start - k as f64 * 0.001).max(0.0));
+            plain.speed
+        })
+        .collect();
+    let plain_deceleration = largest_deceleration(&plain_speeds);
+    assert!(
+        plain_deceleration > 1.08,
+        "the loop overshoots a plain ramp: {plain_deceleration}"
+    );
+
+    // The runtime's stop on that wheel, fed its measured speed as odometry.
+    let mut wheel = PiWheel::at(start);
+    rig.odometry = Twist::new(start, 0.0);
+    rig.driver.control.fault_stop(FaultCode(3));
+    let mut speeds = Vec::new();
+    for _ in 0..900 {
+        rig.feed(20.0, true, true, true);
+        let report = rig.step();
+        let commanded = rig.cycle.controller().drive().twist(report.command).v;
+        wheel.follow(commanded);
+        rig.odometry = Twist::new(wheel.speed, 0.0);
+        speeds.push(wheel.speed);
+    }
+    let paced = largest_deceleration(&speeds);
+    assert!(
+        paced <= 1.0,
+        "the paced stop decelerated the wheel at {paced} m/s^2 (plain ramp: {plain_deceleration})"
+    );
+    assert!(wheel.speed.abs() < 0.005, "stopped: {}", wheel.speed);
+    eprintln!("largest deceleration: paced {paced:.3}, plain {plain_deceleration:.3} m/s^2");
 }

@@ -15,7 +15,14 @@
 //!
 //! The velocity loop (PI, output = current reference clamped to the current limit, integrator
 //! frozen while clamped) and the current loop (PI with back-EMF feed-forward, output clamped to
-//! the bus voltage) run at every step, as a drive's inner loops run at the PWM rate.
+//! the bus voltage) run at every step, as a drive's inner loops run at the PWM rate. While the
+//! drive runs a ramp of its own profile generator (quick stop, fault reaction, halt, profile
+//! velocity) the velocity loop gets the ramp's acceleration as a current feed-forward
+//! (`J a / k_t`), as servo drives do for their own profiles: without it the PI loop lags the
+//! start of a ramp and then catches up, decelerating the wheel ~12 % harder than the ramp.
+//!
+//! A spring-applied holding brake on the motor shaft ([`MotorParams::brake_torque`]) acts as
+//! extra Coulomb friction while engaged; the drive engages it when its power stage is off.
 
 use std::f64::consts::PI;
 
@@ -67,6 +74,16 @@ pub struct MotorParams {
     pub velocity_ki: f64,
     /// Current loop bandwidth, rad/s (gains follow as L w_c and R w_c).
     pub current_loop_bandwidth: f64,
+    /// Holding brake torque at the motor shaft, N m (0: no brake). Spring-applied, engaged
+    /// whenever the power stage is off (a fault, disabled, power lost). Sized to hold, not to
+    /// lock: 0.1 N m is 3 N m at the wheel, 30 N at each rim, so the brakes hold the rollator
+    /// against 60 N at the handles and stop a rolling one whose drives lost power at about
+    /// 2.6 m/s^2 (this wheel's share of the mass, no push), below the quick stop's 3.14 m/s^2:
+    /// a brake that locks the wheels at walking speed would throw a frail user forward.
+    pub brake_torque: f64,
+    /// Time from the power stage going off to the brake holding, s (the armature releasing the
+    /// spring: ~10-30 ms for small motor brakes). The wheel coasts meanwhile.
+    pub brake_engage_time: f64,
     /// Integration step, s. Also the rate of both control loops.
     pub step: f64,
 }
@@ -92,6 +109,8 @@ impl Default for MotorParams {
             velocity_kp: 0.0,
             velocity_ki: 0.0,
             current_loop_bandwidth: 2.0 * PI * 500.0,
+            brake_torque: 0.1,
+            brake_engage_time: 0.02,
             step: 50e-6,
         };
         p.tune_velocity_loop(40.0);
@@ -164,6 +183,8 @@ impl MotorParams {
             ("velocity_kp", self.velocity_kp),
             ("velocity_ki", self.velocity_ki),
             ("current_loop_bandwidth", self.current_loop_bandwidth),
+            ("brake_torque", self.brake_torque),
+            ("brake_engage_time", self.brake_engage_time),
         ];
         for (name, v) in non_negative {
             if !(v.is_finite() && v >= 0.0) {
@@ -188,8 +209,17 @@ impl MotorParams {
 pub enum PowerStage {
     /// Bridge off: no current can flow, the shaft coasts against friction.
     Off,
-    /// Velocity control towards this motor-shaft reference, rad/s.
+    /// Velocity control towards this motor-shaft reference, rad/s (a set point from outside:
+    /// the cyclic synchronous target).
     Velocity(f64),
+    /// Velocity control along a ramp of the drive's own profile generator: the reference,
+    /// rad/s, and the ramp's acceleration, rad/s^2, fed forward as current.
+    Ramp {
+        /// Motor-shaft reference, rad/s.
+        reference: f64,
+        /// The ramp's acceleration at the motor shaft, rad/s^2.
+        acceleration: f64,
+    },
 }
 
 /// The simulated motor, gearbox and wheel with the drive's inner loops.
@@ -205,6 +235,7 @@ pub struct DcMotor {
     voltage: f64,
     current_limited: bool,
     load_torque: f64,
+    brake_engaged: bool,
 }
 
 impl DcMotor {
@@ -221,7 +252,18 @@ impl DcMotor {
             voltage: 0.0,
             current_limited: false,
             load_torque: 0.0,
+            brake_engaged: false,
         }
+    }
+
+    /// Engages (true) or releases the holding brake; the drive decides when.
+    pub fn set_brake(&mut self, engaged: bool) {
+        self.brake_engaged = engaged;
+    }
+
+    /// Whether the holding brake is engaged.
+    pub fn brake_engaged(&self) -> bool {
+        self.brake_engaged
     }
 
     /// The parameters.
@@ -240,8 +282,22 @@ impl DcMotor {
         let p = &self.params;
         let dt = p.step;
         let back_emf = p.torque_constant * self.speed;
-        match stage {
-            PowerStage::Off => {
+        let drive = match stage {
+            PowerStage::Off => None,
+            PowerStage::Velocity(reference) => Some((reference, 0.0)),
+            // The feed-forward reaches the shaft through the current loop, one of its time
+            // constants late; the velocity loop's reference is delayed as much, so that it
+            // does not see (and integrate) that lag as an error.
+            PowerStage::Ramp {
+                reference,
+                acceleration,
+            } => Some((
+                reference - acceleration / p.current_loop_bandwidth,
+                self.inertia * acceleration / p.torque_constant,
+            )),
+        };
+        match drive {
+            None => {
                 // Freewheeling diodes clamp the winding; with the bridge off the current decays
                 // fast and no torque is produced. Model it as zero current at once.
                 self.current = 0.0;
@@ -250,9 +306,9 @@ impl DcMotor {
                 self.current_integral = 0.0;
                 self.current_limited = false;
             }
-            PowerStage::Velocity(reference) => {
+            Some((reference, feedforward)) => {
                 let error = reference - self.speed;
-                let unclamped = p.velocity_kp * error + self.velocity_integral;
+                let unclamped = p.velocity_kp * error + self.velocity_integral + feedforward;
                 let current_ref = unclamped.clamp(-p.current_limit, p.current_limit);
                 self.current_limited = unclamped != current_ref;
                 // Conditional integration: freeze while clamped and the error pushes further.
@@ -278,7 +334,11 @@ impl DcMotor {
             }
         }
         let drive_torque = p.torque_constant * self.current - self.load_torque / p.gear_ratio;
-        let coulomb = p.coulomb_friction;
+        let coulomb = if self.brake_engaged {
+            p.coulomb_friction + p.brake_torque
+        } else {
+            p.coulomb_friction
+        };
         if self.speed == 0.0 {
             if drive_torque.abs() > coulomb {
                 let net = drive_torque - coulomb * drive_torque.signum();

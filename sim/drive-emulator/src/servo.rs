@@ -77,6 +77,8 @@ pub struct Servo {
     controlword: u16,
     mode_display: i8,
     fault_code: Option<u16>,
+    /// How long the power stage has been off, s (the brake engages after its engage time).
+    unpowered_for: f64,
 }
 
 impl Servo {
@@ -89,6 +91,7 @@ impl Servo {
             controlword: 0,
             mode_display: 0,
             fault_code: None,
+            unpowered_for: 0.0,
         }
     }
 
@@ -151,8 +154,13 @@ impl Servo {
             .machine
             .controlword(cw, QuickStopOption(settings.quick_stop_option), true);
         if let Some(t) = t {
-            if t.to == DriveState::OperationEnabled {
-                // Take over a wheel that may be turning: start the ramps at the actual speed.
+            if matches!(
+                t.to,
+                DriveState::OperationEnabled | DriveState::QuickStopActive
+            ) {
+                // Take over a wheel that may be turning: start the ramps at the actual speed
+                // (a quick stop ramps the wheel down from where it is, not from the last set
+                // point, which a lagging wheel may be short of or past).
                 self.reference = self.motor.speed_counts_per_second() as f64;
             }
             if t.number == 15 {
@@ -167,6 +175,8 @@ impl Servo {
         let t = self.machine.fault();
         if t.is_some() {
             self.fault_code = Some(code);
+            // The fault reaction ramps from the wheel's actual speed, as a quick stop does.
+            self.reference = self.motor.speed_counts_per_second() as f64;
         }
         t
     }
@@ -189,17 +199,35 @@ impl Servo {
         }
     }
 
-    fn ramp_towards(&mut self, desired: f64, accel: Option<f64>, decel: Option<f64>, dt: f64) {
+    /// Moves the set point towards `desired` at the profile's rate (`None`: at once) and
+    /// returns the power stage that follows the ramp, with its acceleration fed forward.
+    fn ramp_towards(
+        &mut self,
+        desired: f64,
+        accel: Option<f64>,
+        decel: Option<f64>,
+        dt: f64,
+    ) -> PowerStage {
         let speeding_up = desired.abs() > self.reference.abs()
             && (desired.signum() == self.reference.signum() || self.reference == 0.0);
         let rate = if speeding_up { accel } else { decel };
-        match rate {
-            None => self.reference = desired,
+        let to_rad = 1.0 / self.motor.params().counts_per_radian();
+        let acceleration = match rate {
+            // A jump: nothing to feed forward.
+            None => {
+                self.reference = desired;
+                0.0
+            }
             Some(rate) => {
                 let max_change = rate * dt;
                 let change = (desired - self.reference).clamp(-max_change, max_change);
                 self.reference += change;
+                change / dt
             }
+        };
+        PowerStage::Ramp {
+            reference: self.reference * to_rad,
+            acceleration: acceleration * to_rad,
         }
     }
 
@@ -226,11 +254,13 @@ impl Servo {
                         profile_decel,
                         dt,
                     ),
-                    MODE_CYCLIC_SYNC_VELOCITY if !halt => self.reference = target,
+                    MODE_CYCLIC_SYNC_VELOCITY if !halt => {
+                        self.reference = target;
+                        PowerStage::Velocity(self.reference * to_rad)
+                    }
                     // Halt, or no velocity mode selected: hold zero.
                     _ => self.ramp_towards(0.0, profile_decel, profile_decel, dt),
                 }
-                PowerStage::Velocity(self.reference * to_rad)
             }
             DriveState::QuickStopActive | DriveState::FaultReactionActive => {
                 let quick = self.machine.state() == DriveState::QuickStopActive;
@@ -251,7 +281,7 @@ impl Servo {
                         PowerStage::Off
                     }
                     Stop::Ramp(rate) => {
-                        self.ramp_towards(0.0, rate, rate, dt);
+                        let stage = self.ramp_towards(0.0, rate, rate, dt);
                         if self.standing_still(settings) {
                             transition = if quick {
                                 self.machine.quick_stop_finished(QuickStopOption(
@@ -261,7 +291,7 @@ impl Servo {
                                 self.machine.fault_reaction_finished()
                             };
                         }
-                        PowerStage::Velocity(self.reference * to_rad)
+                        stage
                     }
                 }
             }
@@ -273,6 +303,14 @@ impl Servo {
         // A stop that just finished has already left the powered states: no torque this step.
         let powered = self.machine.state().is_power_on();
         let stage = if powered { stage } else { PowerStage::Off };
+        if stage == PowerStage::Off {
+            self.unpowered_for += dt;
+        } else {
+            self.unpowered_for = 0.0;
+        }
+        let engaged = self.motor.params().brake_torque > 0.0
+            && self.unpowered_for >= self.motor.params().brake_engage_time;
+        self.motor.set_brake(engaged);
         self.motor.step(stage);
         transition
     }
@@ -396,12 +434,147 @@ mod tests {
         }
         let (steps, t) = finished.expect("fault reaction must finish");
         assert_eq!(t.number, 14);
-        // 60 000 counts/s at 300 000 counts/s^2 is a 0.2 s ramp, plus the loop's lag.
+        // 60 000 counts/s at 300 000 counts/s^2 is a 0.2 s ramp; with the ramp's acceleration
+        // fed forward the wheel follows it without lag (standing still below 200 counts/s).
         let seconds = steps as f64 * 50e-6;
-        assert!((0.2..0.35).contains(&seconds), "{seconds}");
+        assert!((0.195..0.25).contains(&seconds), "{seconds}");
         assert_eq!(s.state(), DriveState::Fault);
         s.set_controlword(0x0080, &settings);
         assert_eq!(s.state(), DriveState::SwitchOnDisabled);
         assert_eq!(s.fault_code(), None);
+    }
+
+    /// The largest drop of the wheel's speed over any 20 ms window, counts/s^2.
+    fn largest_deceleration(speeds: &[f64], step: f64) -> f64 {
+        let window = (0.02 / step).round() as usize;
+        speeds
+            .windows(window + 1)
+            .map(|w| (w[0] - w[window]) / 0.02)
+            .fold(0.0, f64::max)
+    }
+
+    #[test]
+    fn quick_stop_decelerates_no_harder_than_its_ramp_under_a_push() {
+        let settings = ServoSettings {
+            mode: MODE_CYCLIC_SYNC_VELOCITY,
+            target_velocity: 50_000,
+            ..Default::default()
+        };
+        let mut s = enabled(&settings);
+        // A user pushing forward with 10 N at this wheel's rim while it stops.
+        s.motor_mut().set_load_torque(-10.0 * 0.1);
+        run(&mut s, &settings, 0.5);
+        s.set_controlword(0x0002, &settings);
+        assert_eq!(s.state(), DriveState::QuickStopActive);
+        let step = s.motor().params().step;
+        let speeds: Vec<f64> = (0..(0.6 / step) as usize)
+            .map(|_| {
+                s.step(&settings);
+                s.motor().speed_counts_per_second() as f64
+            })
+            .collect();
+        let largest = largest_deceleration(&speeds, step);
+        // Without the feed-forward the PI loop lags the ramp's start and then catches up:
+        // 3.4e5 counts/s^2 and more against the ramp's 3e5.
+        assert!(
+            largest <= 300_000.0 * 1.02,
+            "largest deceleration {largest} counts/s^2 against the 300 000 ramp"
+        );
+        assert!(largest >= 300_000.0 * 0.9, "it did ramp: {largest}");
+        assert!(speeds.last().unwrap().abs() <= 200.0, "stopped and held");
+    }
+
+    #[test]
+    fn a_quick_stop_of_an_accelerating_wheel_decelerates_no_harder_than_its_ramp() {
+        let mut settings = ServoSettings {
+            mode: MODE_CYCLIC_SYNC_VELOCITY,
+            target_velocity: 20_000,
+            ..Default::default()
+        };
+        let mut s = enabled(&settings);
+        s.motor_mut().set_load_torque(-10.0 * 0.1);
+        run(&mut s, &settings, 0.5);
+        // The set point rising at 50 000 counts/s^2 (~0.5 m/s^2, the admittance speeding up),
+        // then the quick stop mid-way.
+        for k in 0..300 {
+            settings.target_velocity = 20_000 + 50 * k;
+            run(&mut s, &settings, 0.001);
+        }
+        s.set_controlword(0x0002, &settings);
+        let step = s.motor().params().step;
+        let speeds: Vec<f64> = (0..(0.5 / step) as usize)
+            .map(|_| {
+                s.step(&settings);
+                s.motor().speed_counts_per_second() as f64
+            })
+            .collect();
+        let largest = largest_deceleration(&speeds, step);
+        // The velocity integrator still holds the current that was accelerating the wheel and
+        // gives it back during the ramp: within 2.5 % of the ramp (1.8 % here; a steady wheel
+        // stays within 0.4 %, the test above).
+        assert!(
+            largest <= 300_000.0 * 1.025,
+            "largest deceleration {largest} counts/s^2 against the 300 000 ramp"
+        );
+    }
+
+    #[test]
+    fn the_brake_holds_a_wheel_whose_drive_faulted_against_a_push() {
+        let settings = ServoSettings {
+            mode: MODE_CYCLIC_SYNC_VELOCITY,
+            target_velocity: 50_000,
+            ..Default::default()
+        };
+        let mut s = enabled(&settings);
+        s.motor_mut().set_load_torque(-20.0 * 0.1);
+        run(&mut s, &settings, 0.5);
+        s.raise_fault(0x2310);
+        run(&mut s, &settings, 0.5);
+        assert_eq!(s.state(), DriveState::Fault);
+        assert!(s.motor().brake_engaged());
+        let angle = s.motor().wheel_angle();
+        run(&mut s, &settings, 2.0);
+        assert_eq!(
+            s.motor().wheel_angle(),
+            angle,
+            "20 N at the rim must not turn it"
+        );
+
+        // Without a brake the same push rolls the unpowered wheel away.
+        let mut unbraked = MotorParams::default();
+        unbraked.brake_torque = 0.0;
+        let mut s = Servo::new(unbraked);
+        s.motor_mut().set_load_torque(-20.0 * 0.1);
+        run(&mut s, &settings, 1.0);
+        assert!(
+            s.motor().wheel_rim_speed() > 0.5,
+            "{}",
+            s.motor().wheel_rim_speed()
+        );
+    }
+
+    #[test]
+    fn a_wheel_losing_power_at_walking_speed_is_braked_gently() {
+        let settings = ServoSettings {
+            mode: MODE_CYCLIC_SYNC_VELOCITY,
+            target_velocity: 50_000,
+            ..Default::default()
+        };
+        let mut s = enabled(&settings);
+        run(&mut s, &settings, 0.5);
+        // A reboot: the power stage off at once, no ramp.
+        s.reset();
+        let step = s.motor().params().step;
+        let speeds: Vec<f64> = (0..(0.5 / step) as usize)
+            .map(|_| {
+                s.step(&settings);
+                s.motor().speed_counts_per_second() as f64
+            })
+            .collect();
+        let to_rim = 1.0 / MotorParams::default().counts_per_second_for_wheel_speed(1.0);
+        let largest = largest_deceleration(&speeds, step) * to_rim;
+        assert!(*speeds.last().unwrap() == 0.0, "stopped by the brake");
+        // Below the quick stop's 3.14 m/s^2: a brake must not throw the user.
+        assert!((1.5..3.0).contains(&largest), "{largest} m/s^2");
     }
 }

@@ -13,9 +13,10 @@
 //!   [`STANDSTILL_MPS`] after the detection; bound: the detection bound plus the speed at
 //!   detection over the stop's deceleration plus [`STANDSTILL_MARGIN`]; and how far the robot
 //!   moved after it, to the end of the run, bound [`MAX_DRIFT_AFTER_STANDSTILL_M`] (a drive
-//!   in its fault state has its power stage off: its wheel rolls under the user's push);
+//!   in its fault state has its power stage off: its holding brake keeps the wheel);
 //! * **deceleration**: the largest slowing of the robot over any [`DECELERATION_WINDOW`]
-//!   from the injection on; bound: the stop's deceleration plus [`DECELERATION_MARGIN`];
+//!   from the injection on; bound: the stop's deceleration (for a quick stop plus
+//!   [`QUICK_STOP_DECELERATION_MARGIN`]);
 //! * **band violation**: the largest distance of the user's feet outside
 //!   `[d_min, d_max]` from the injection to the end of the run; bound [`MAX_VIOLATION_M`];
 //! * **recording**: a recording of the stop (kind fault, or stop for hands off) was written
@@ -45,11 +46,14 @@ pub const STANDSTILL_MARGIN: Duration = Duration::from_millis(250);
 /// The window the deceleration is measured over: long enough that the velocity loop's
 /// millisecond ripple does not count as deceleration, short enough for the shortest stop.
 pub const DECELERATION_WINDOW: Duration = Duration::from_millis(20);
-/// The deceleration bound's margin, a fraction of the stop's deceleration: the wheels' PI
-/// velocity loop lags the start of the ramp and then catches up with it, slowing the wheel
-/// faster than the ramp for a few tens of milliseconds (13 % to 16 % measured, for the
-/// control thread's ramp and the drives' own alike).
-pub const DECELERATION_MARGIN: f64 = 0.2;
+/// The deceleration bound's margin for a quick stop, a fraction of the drives' own ramp
+/// (0x6085): the drive's velocity integrator still holds the current that was accelerating the
+/// wheel when the quick stop came, and gives it back during the ramp (1.6 % to 1.9 % measured;
+/// the emulated drive feeds its ramps' acceleration forward, so a steady wheel follows the ramp
+/// within 0.4 %). A controlled stop has no margin: the control thread paces its ramp by the
+/// measured deceleration (`rollator_control::pacing`), so the robot never decelerates harder
+/// than `controller.limits.stop_deceleration`.
+pub const QUICK_STOP_DECELERATION_MARGIN: f64 = 0.025;
 /// How far the robot may move after it first stood still, to the end of the run, m: a stop
 /// holds (the drives hold zero speed, `safety.after_stop = "hold"`); 20 mm leaves room for the
 /// velocity loop's settling against the push (2 to 8 mm measured).
@@ -332,12 +336,14 @@ impl FaultRow {
                 }
             ));
         }
-        if self.max_deceleration_mps2 > self.deceleration_bound_mps2 * (1.0 + DECELERATION_MARGIN) {
+        if self.max_deceleration_mps2
+            > self.deceleration_bound_mps2 * (1.0 + self.deceleration_margin())
+        {
             problems.push(format!(
-                "decelerated at {:.2} m/s^2, bound {:.2} m/s^2 + {:.0} %",
+                "decelerated at {:.2} m/s^2, bound {:.2} m/s^2 + {:.1} %",
                 self.max_deceleration_mps2,
                 self.deceleration_bound_mps2,
-                DECELERATION_MARGIN * 100.0
+                self.deceleration_margin() * 100.0
             ));
         }
         if self.peak_violation_m > MAX_VIOLATION_M {
@@ -351,6 +357,14 @@ impl FaultRow {
             problems.push(format!("recording: {e}"));
         }
         problems
+    }
+
+    /// The deceleration bound's margin for this row's stop, a fraction of its deceleration.
+    pub fn deceleration_margin(&self) -> f64 {
+        match self.stop {
+            Some(StopKind::Quick) => QUICK_STOP_DECELERATION_MARGIN,
+            _ => 0.0,
+        }
     }
 
     /// The row in Markdown (the columns of [`MATRIX_HEADER`]).
@@ -371,7 +385,7 @@ impl FaultRow {
             format!("**fails**: {}", self.problems().join("; "))
         };
         format!(
-            "| {} | {} | {} (≤ {} + {}) | {} | {} (≤ {:.0} ms) | {:.0}{} | {:.2} (≤ {:.2} + {:.0} %) | {:.1} | {} | {} |",
+            "| {} | {} | {} (≤ {} + {}) | {} | {} (≤ {:.0} ms) | {:.0}{} | {:.2} (≤ {:.2}{}) | {:.1} | {} | {} |",
             self.fault,
             self.reported.as_deref().unwrap_or("-"),
             ms(self.detection),
@@ -388,7 +402,10 @@ impl FaultRow {
             },
             self.max_deceleration_mps2,
             self.deceleration_bound_mps2,
-            DECELERATION_MARGIN * 100.0,
+            match self.deceleration_margin() {
+                0.0 => String::new(),
+                margin => format!(" + {:.1} %", margin * 100.0),
+            },
             self.peak_violation_m * 1e3,
             match &self.recording {
                 Ok(r) => format!("complete ({r})"),
