@@ -541,9 +541,10 @@ mod tests {
         );
 
         // Without a brake the same push rolls the unpowered wheel away.
-        let mut unbraked = MotorParams::default();
-        unbraked.brake_torque = 0.0;
-        let mut s = Servo::new(unbraked);
+        let mut s = Servo::new(MotorParams {
+            brake_torque: 0.0,
+            ..Default::default()
+        });
         s.motor_mut().set_load_torque(-20.0 * 0.1);
         run(&mut s, &settings, 1.0);
         assert!(
