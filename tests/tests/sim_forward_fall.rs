@@ -70,9 +70,13 @@ fn the_full_stack_holds_the_falling_user_like_the_model_and_stops_the_runaway() 
     );
     let end = at_scenario_end(nominal.record.timeline.states(), fall.duration_s);
     assert!(end.v_mps.abs() < 0.01, "the robot stopped: {end:?}");
-    // From at most 1.5 m/s at the stop deceleration (1 m/s^2): 1.125 m past the region's edge.
+    // From at most 1.5 m/s at the stop deceleration (1 m/s^2): 1.125 m past the region's edge,
+    // if the wheels followed the ramp. The ramp waits while the drives' velocity loops catch up
+    // with it (`rollator_control::pacing`: the robot never decelerates harder than 1 m/s^2), so
+    // the paced stop averages less: about 0.85 m/s^2 here (255 ms of waiting in a 1.45 m/s
+    // stop), 1.32 m.
     assert!(
-        nominal.full.max_distance_m < 1.4 + 1.125 + 0.1,
+        nominal.full.max_distance_m < 1.4 + 1.5 * 1.5 / (2.0 * 0.85) + 0.1,
         "{:?}",
         nominal.full
     );
@@ -80,7 +84,7 @@ fn the_full_stack_holds_the_falling_user_like_the_model_and_stops_the_runaway() 
 }
 
 /// The world's state at the scenario's end: after it the program shuts down and disables the
-/// drives, and the fallen user's push rolls the unbraked robot (as it would a real one).
+/// drives (their brakes then hold the robot).
 fn at_scenario_end(states: &[TrueState], duration_s: f64) -> &TrueState {
     states
         .iter()

@@ -144,13 +144,13 @@ fn stale_handle_forces_ramp_to_zero_and_resume_from_rest_when_fresh() {
         "stale after {first_stale} cycles"
     );
     let stopped_at = stopped_at.expect("came to rest");
-    // Ramp at limits.stop_deceleration (1 m/s^2 by default), paced at 90 % of it by the
-    // measured deceleration: with ideal wheels the ramp waits about three cycles in twenty.
+    // Ramp at limits.stop_deceleration (1 m/s^2 by default); ideal wheels follow it, so the
+    // pacing never holds it back.
     let ramp_cycles = stopped_at - first_stale;
     let expected = (moving.controller.applied.v / 1.0 * 1000.0) as usize;
     assert!(
-        (expected - 2..=expected * 120 / 100).contains(&ramp_cycles),
-        "ramp took {ramp_cycles} cycles, expected {expected} to 20 % more"
+        ramp_cycles.abs_diff(expected) <= 2,
+        "ramp took {ramp_cycles} cycles, expected about {expected}"
     );
 
     // Fresh again: back to running, from rest (the controller was reset).
@@ -472,12 +472,12 @@ fn fault_stop_ramps_at_the_stop_deceleration_and_latches_until_cleared_and_rearm
         "drives stay enabled during the ramp"
     );
     let ramp_cycles = 1 + ramp_to_rest(&mut rig, fault);
-    // limits.stop_deceleration is 1 m/s^2 by default: v / 1.0 seconds at 1 kHz, paced at 90 %
-    // of it by the measured deceleration (ideal wheels: about three cycles of waiting in twenty).
+    // limits.stop_deceleration is 1 m/s^2 by default: v / 1.0 seconds at 1 kHz (ideal wheels:
+    // the pacing never holds the ramp back).
     let expected = (moving.controller.applied.v / 1.0 * 1000.0) as usize;
     assert!(
-        (expected - 2..=expected * 120 / 100).contains(&ramp_cycles),
-        "ramp took {ramp_cycles} cycles, expected {expected} to 20 % more"
+        ramp_cycles.abs_diff(expected) <= 2,
+        "ramp took {ramp_cycles} cycles, expected about {expected}"
     );
     // Latched: a push, an arm, time: nothing moves.
     rig.driver.control.arm();

@@ -154,14 +154,12 @@ impl Servo {
             .machine
             .controlword(cw, QuickStopOption(settings.quick_stop_option), true);
         if let Some(t) = t {
-            if matches!(
-                t.to,
-                DriveState::OperationEnabled | DriveState::QuickStopActive
-            ) {
-                // Take over a wheel that may be turning: start the ramps at the actual speed
-                // (a quick stop ramps the wheel down from where it is, not from the last set
-                // point, which a lagging wheel may be short of or past).
+            if t.to == DriveState::OperationEnabled {
+                // Take over a wheel that may be turning: start the ramps at the actual speed.
                 self.reference = self.motor.speed_counts_per_second() as f64;
+            }
+            if t.to == DriveState::QuickStopActive {
+                self.start_stop_ramp();
             }
             if t.number == 15 {
                 self.fault_code = None;
@@ -175,10 +173,24 @@ impl Servo {
         let t = self.machine.fault();
         if t.is_some() {
             self.fault_code = Some(code);
-            // The fault reaction ramps from the wheel's actual speed, as a quick stop does.
-            self.reference = self.motor.speed_counts_per_second() as f64;
+            self.start_stop_ramp();
         }
         t
+    }
+
+    /// Where a quick stop's or fault reaction's ramp starts: at the set point or the wheel's
+    /// speed, whichever is nearer zero. A wheel short of its set point (speeding up) is not
+    /// sped up further by its own stop; one past it (slowing down, or pushed) is not given back
+    /// the speed the set point already took away.
+    fn start_stop_ramp(&mut self) {
+        let actual = self.motor.speed_counts_per_second() as f64;
+        self.reference = if self.reference * actual <= 0.0 {
+            0.0
+        } else if actual.abs() < self.reference.abs() {
+            actual
+        } else {
+            self.reference
+        };
     }
 
     fn stop_for_quick_stop(settings: &ServoSettings) -> Stop {
