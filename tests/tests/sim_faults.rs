@@ -12,8 +12,11 @@
 //! against. Those rows are held to every bound but the standstill and the robot holding still
 //! after it, and to the fact that an unpowered wheel is the cause (see docs/faults.md).
 //!
-//! The program killed (SIGKILL) and stopped (SIGTERM) are process-level faults, tested on vcan
-//! with the `rollator run` binary in `tests/vcan_robot.rs`
+//! The program stopped (SIGTERM: its controlled shutdown, which ends with the drives
+//! disabled, so the wheels are then free as in the rows above) and killed (SIGKILL: in
+//! process, `RunningRobot::kill`) are rows too: the killed one must be stopped by the drives'
+//! own watchdog, with nothing from the program after the kill. The real signals are also
+//! tested on vcan with the `rollator run` binary in `tests/vcan_robot.rs`
 //! (`rollator_run_exits_0_on_sigterm_and_a_killed_one_is_stopped_by_the_drives_watchdog`).
 
 use std::path::{Path, PathBuf};
@@ -27,23 +30,75 @@ fn faults_dir() -> PathBuf {
 
 /// The faults whose reaction leaves a drive unpowered (CiA 402 *Fault* after the fault
 /// reaction's ramp; *Switch on disabled* after a reboot; disabled by the master when its
-/// heartbeat is lost).
+/// heartbeat is lost; both disabled by the program's shutdown on SIGTERM).
 fn leaves_a_drive_unpowered(kind: &FaultKind) -> bool {
     matches!(
         kind,
         FaultKind::DriveEmcy { .. }
             | FaultKind::DriveReboot { .. }
             | FaultKind::HeartbeatLost { .. }
+            | FaultKind::Sigterm
     )
+}
+
+/// What only the program's own faults show: SIGTERM ran the shutdown `rollator run` runs; a
+/// killed program was stopped by the drives' watchdog, not by itself.
+fn program_problems(kind: &FaultKind, row: &FaultRow) -> Vec<String> {
+    let mut problems = Vec::new();
+    let Some(program) = &row.program else {
+        if matches!(kind, FaultKind::Sigterm | FaultKind::Sigkill) {
+            problems.push("no figures of the program's end".to_string());
+        }
+        return problems;
+    };
+    match kind {
+        FaultKind::Sigterm => {
+            let report = program.shutdown.as_ref();
+            if !report.is_some_and(|r| {
+                r.drives_disabled && r.nmt_stopped && r.master_stopped && r.recording.is_some()
+            }) {
+                problems.push(format!("not the full shutdown: {report:?}"));
+            }
+            if row.stop.is_some() {
+                problems.push(format!("not a controlled stop: {:?}", row.stop));
+            }
+        }
+        FaultKind::Sigkill => {
+            // Stopped by the drives themselves: both watchdogs fired within their timeout,
+            // both drives hold in their quick stop (0x6007 = 3), and the program sent nothing
+            // that could have stopped them.
+            let bound = row.detection_bound + matrix::DETECTION_MARGIN;
+            if !program
+                .drive_watchdog
+                .iter()
+                .all(|w| w.is_some_and(|w| w <= bound))
+            {
+                problems.push(format!(
+                    "drives' watchdog {:?}, bound {bound:?}",
+                    program.drive_watchdog
+                ));
+            }
+            if program.frames_after.0 != 0 || !row.unpowered.is_empty() {
+                problems.push(format!(
+                    "not the watchdog's stop: {} frames from the program, {:?} unpowered",
+                    program.frames_after.0, row.unpowered
+                ));
+            }
+            if row.state.is_some() || program.shutdown.is_some() {
+                problems.push("the killed program still reacted".to_string());
+            }
+        }
+        _ => problems.push("program figures on a fault that is not the program's".to_string()),
+    }
+    problems
 }
 
 #[test]
 fn every_fault_of_the_matrix_stops_the_robot_within_its_bounds() {
     let work = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("fault-matrix");
     let files = matrix::scenario_files(&faults_dir()).unwrap();
-    // One scenario per fault kind of the issue that runs in process (all but the process
-    // level ones, see the module docs).
-    assert_eq!(files.len(), 21, "{files:?}");
+    // One scenario per fault kind of the issue that runs in process.
+    assert_eq!(files.len(), 23, "{files:?}");
     let mut rows: Vec<FaultRow> = Vec::new();
     let mut failures = Vec::new();
     for file in &files {
@@ -62,6 +117,7 @@ fn every_fault_of_the_matrix_stops_the_robot_within_its_bounds() {
             // The stop itself is held to its bounds; what follows it is the free wheel's.
             problems.retain(|p| !p.contains("standstill") && !p.contains("after standing still"));
         }
+        problems.extend(program_problems(&kind, &row));
         for problem in problems {
             failures.push(format!("{}: {problem}", row.fault));
         }

@@ -94,6 +94,14 @@ impl LaserHandle {
         let _ = self.shutdown.send(true);
         let _ = self.task.await;
     }
+
+    /// Ends the driver task at once, with no QT and no further byte written: its port is
+    /// dropped (closed) when the runtime drops the cancelled task. For a program's in-process
+    /// stand-in for being killed (`rollator_robot::RunningRobot::kill`), which no longer owns
+    /// the handle itself (its feet task does).
+    pub fn abort_handle(&self) -> tokio::task::AbortHandle {
+        self.task.abort_handle()
+    }
 }
 
 /// Starts the driver task on the current tokio runtime.

@@ -13,6 +13,10 @@
 //! An entry is read as text and checked by [`FaultEntry::spec`], so that a wrong device, kind
 //! or parameter names its key: `fault[2].kind: "foo" is not a fault kind of drive.left (one
 //! of "emcy", "silent", "reboot", "heartbeat_lost")`.
+//!
+//! `device = "program"` is the robot program itself: `sigterm` (what `rollator run` does on
+//! SIGTERM: its controlled shutdown) and `sigkill` (the program gone at once, in process: see
+//! `rollator_robot::RunningRobot::kill`).
 
 use serde::{Deserialize, Serialize};
 
@@ -25,7 +29,7 @@ pub struct FaultEntry {
     /// When, seconds after the robot was armed (the scenario's time zero).
     pub time_s: f64,
     /// Which device: `drive.left`, `drive.right`, `drive_bus`, `sensor_bus`, `jr3.left`,
-    /// `jr3.right`, `laser`, `user`, `control_thread`.
+    /// `jr3.right`, `laser`, `user`, `control_thread`, `program`.
     pub device: String,
     /// What happens to it (per device; see [`FaultSpec`]).
     pub kind: String,
@@ -177,6 +181,14 @@ pub enum FaultKind {
         /// Lateness of each, us.
         late_us: u64,
     },
+    /// `program`, `sigterm`: the program is asked to stop as `rollator run` is by SIGTERM
+    /// (`RunningRobot::run_until_signal`): its controlled shutdown (controlled stop, flight
+    /// recording, drives disabled and NMT-stopped).
+    Sigterm,
+    /// `program`, `sigkill`: the program vanishes as a killed process does (every task and
+    /// its control loop gone at once, no frame, nothing written); the drives stop by their
+    /// own watchdog on the master's lost heartbeat.
+    Sigkill,
 }
 
 /// One checked fault entry.
@@ -194,6 +206,7 @@ const JR3_KINDS: &[&str] = &["silent", "saturated", "counter_gaps", "bootup"];
 const LASER_KINDS: &[&str] = &["unplugged", "garbage", "stalled", "corrupted_checksums"];
 const USER_KINDS: &[&str] = &["feet_lost", "hands_off"];
 const CONTROL_KINDS: &[&str] = &["stall", "overruns"];
+const PROGRAM_KINDS: &[&str] = &["sigterm", "sigkill"];
 const DEVICES: &[&str] = &[
     "drive.left",
     "drive.right",
@@ -204,6 +217,7 @@ const DEVICES: &[&str] = &[
     "laser",
     "user",
     "control_thread",
+    "program",
 ];
 
 fn quoted(names: &[&str]) -> String {
@@ -313,6 +327,7 @@ impl FaultEntry {
             "laser" => (LASER_KINDS, "laser"),
             "user" => (USER_KINDS, "user"),
             "control_thread" => (CONTROL_KINDS, "control_thread"),
+            "program" => (PROGRAM_KINDS, "program"),
             other => {
                 problems.push(Problem {
                     key: format!("{key}.device"),
@@ -414,6 +429,8 @@ impl FaultEntry {
                 cycles: p.integer("cycles", 1..=100_000, 10) as u32,
                 late_us: p.integer("late_us", 1..=10_000_000, 1500) as u64,
             },
+            ("program", "sigterm") => FaultKind::Sigterm,
+            ("program", "sigkill") => FaultKind::Sigkill,
             _ => unreachable!("the kinds were checked against the device's list above"),
         };
         problems.extend(p.problems);
@@ -474,6 +491,8 @@ impl FaultKind {
             FaultKind::Overruns { cycles, .. } => {
                 format!("control thread overruns ({cycles} in a row)")
             }
+            FaultKind::Sigterm => "program stopped (SIGTERM)".to_string(),
+            FaultKind::Sigkill => "program killed (SIGKILL)".to_string(),
         }
     }
 }
@@ -512,6 +531,12 @@ mod tests {
                 duration_s: 0.5
             }
         );
+        let spec = entry("program", "sigkill", "").spec("fault[0]").unwrap();
+        assert_eq!(spec.kind, FaultKind::Sigkill);
+        let problems = entry("program", "sigkill", "signal = 9")
+            .spec("fault[0]")
+            .unwrap_err();
+        assert_eq!(problems[0].key, "fault[0].parameters.signal");
         let spec = entry("laser", "unplugged", "replug_after_s = 2")
             .spec("f")
             .unwrap();

@@ -1,13 +1,14 @@
 //! The scenario's `[[fault]]` entries carried out during a run: each [`FaultSpec`] becomes one
 //! or more timed steps on the emulators' fault injection (drives, JR3 sensors, laser), the
 //! in-process buses (error frames, a babbling node), the world (the user out of view, hands
-//! off, leaning on a handle) and the program's control loop (delayed cycles).
+//! off, leaning on a handle), the program's control loop (delayed cycles) and the program
+//! itself (its SIGTERM shutdown; killed: [`RunningRobot::kill`]).
 
 use std::time::{Duration, Instant};
 
 use rollator_can::{BusEvent, CanFrame, TrySend, VirtualBus, bus_event};
 use rollator_canopen::EmcyCode;
-use rollator_robot::{RunningRobot, Side};
+use rollator_robot::{RobotError, RunningRobot, ShutdownReport, Side};
 use rollator_sim::{FaultBus, FaultKind, FaultSide, FaultSpec};
 use rollator_time::{Clock, TokioClock};
 use tokio::task::JoinHandle;
@@ -52,6 +53,35 @@ enum Step {
     HideLegs,
     HandsOff,
     Delay(Duration, u32),
+    Terminate,
+    Kill,
+}
+
+/// What became of the program after a `program` fault (SIGTERM, SIGKILL), as the run saw it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ProgramEnd {
+    /// When the program was asked to stop or was killed.
+    pub at: Instant,
+    /// Killed (SIGKILL), rather than asked to stop (SIGTERM).
+    pub killed: bool,
+    /// SIGTERM: the report of the shutdown it ran (`None`: it failed, or did not finish by
+    /// the end of the run).
+    pub shutdown: Option<ShutdownReport>,
+    /// Per drive (left, right): when its own watchdog (the heartbeat consumer, 0x1016) found
+    /// the master's heartbeat lost, after the injection.
+    pub drive_watchdog: [Option<Instant>; 2],
+    /// Frames the program sent after the injection, on either bus (drive bus: NMT, SYNC,
+    /// RPDOs, SDO requests, the master's heartbeat; sensor bus: SYNC, the only frame the
+    /// program sends there between its start-up and its shutdown), and the last one's time.
+    pub frames_after: (usize, Option<Instant>),
+    /// The laser's pty opened by this process (the program's and the emulator's own ends):
+    /// just before the injection, and 1 ms after it.
+    pub laser_port_fds: (usize, usize),
+    /// Recordings written (directories) after the injection.
+    pub recordings_after: usize,
+    /// Command lines the laser received after the injection (a shutdown's QT; none from a
+    /// killed program).
+    pub laser_commands_after: u64,
 }
 
 /// Whether a fault needs the in-process bus (error frames and a babbling node are put on it;
@@ -128,6 +158,8 @@ fn steps(spec: &FaultSpec) -> Vec<(f64, Step)> {
         FaultKind::Overruns { cycles, late_us } => {
             vec![(t, Step::Delay(Duration::from_micros(late_us), cycles))]
         }
+        FaultKind::Sigterm => vec![(t, Step::Terminate)],
+        FaultKind::Sigkill => vec![(t, Step::Kill)],
     }
 }
 
@@ -142,6 +174,10 @@ pub(crate) struct Injector {
     started: Vec<bool>,
     pub(crate) injected: Vec<InjectedFault>,
     babblers: Vec<JoinHandle<()>>,
+    /// The shutdown a SIGTERM started.
+    pub(crate) terminated: Option<JoinHandle<Result<ShutdownReport, RobotError>>>,
+    /// When the program was asked to stop or killed (killed: true).
+    pub(crate) program_end: Option<(Instant, bool)>,
     /// Deterministic noise for garbage bytes.
     noise: u64,
 }
@@ -161,6 +197,8 @@ impl Injector {
             specs,
             injected: Vec::new(),
             babblers: Vec::new(),
+            terminated: None,
+            program_end: None,
             noise: 0x9E37_79B9_7F4A_7C15,
         }
     }
@@ -172,14 +210,23 @@ impl Injector {
             .map(|(t, _, _)| armed + Duration::from_secs_f64(*t))
     }
 
-    /// Carries out every step due at `now`.
+    /// Whether a step on the program itself (SIGTERM, SIGKILL) is due at `now`.
+    pub(crate) fn program_step_due(&self, armed: Instant, now: Instant) -> bool {
+        self.pending[self.next..]
+            .iter()
+            .take_while(|(t, _, _)| armed + Duration::from_secs_f64(*t) <= now)
+            .any(|(_, _, step)| matches!(step, Step::Terminate | Step::Kill))
+    }
+
+    /// Carries out every step due at `now`; a SIGTERM or SIGKILL takes the program out of
+    /// `robot`.
     pub(crate) fn apply_due(
         &mut self,
         armed: Instant,
         now: Instant,
         devices: &Devices,
         world: &WorldHandle,
-        robot: &RunningRobot,
+        robot: &mut Option<RunningRobot>,
     ) {
         while let Some(&(t, index, step)) = self.pending.get(self.next) {
             if armed + Duration::from_secs_f64(t) > now {
@@ -205,7 +252,13 @@ impl Injector {
         .virtual_bus()
     }
 
-    fn apply(&mut self, step: Step, devices: &Devices, world: &WorldHandle, robot: &RunningRobot) {
+    fn apply(
+        &mut self,
+        step: Step,
+        devices: &Devices,
+        world: &WorldHandle,
+        robot: &mut Option<RunningRobot>,
+    ) {
         match step {
             Step::DriveEmcy(s, code) => devices.drive(s).inject_fault(EmcyCode(code)),
             Step::DriveSilent(s) => devices.drive(s).set_silent(true),
@@ -252,7 +305,25 @@ impl Injector {
             Step::LaserChecksums(scans) => devices.laser().corrupt_checksums(scans, 2),
             Step::HideLegs => world.set_overrides(|o| o.legs_hidden = true),
             Step::HandsOff => world.set_overrides(|o| o.hands_off = true),
-            Step::Delay(delay, cycles) => robot.runtime_control().inject_delay(delay, cycles),
+            Step::Delay(delay, cycles) => {
+                if let Some(robot) = robot {
+                    robot.runtime_control().inject_delay(delay, cycles);
+                }
+            }
+            // What `rollator run` does on SIGTERM (`RunningRobot::run_until_signal`): the
+            // program's own shutdown, while the world goes on.
+            Step::Terminate => {
+                if let Some(robot) = robot.take() {
+                    self.program_end = Some((TokioClock.now(), false));
+                    self.terminated = Some(tokio::spawn(robot.shutdown()));
+                }
+            }
+            Step::Kill => {
+                if let Some(robot) = robot.take() {
+                    self.program_end = Some((TokioClock.now(), true));
+                    robot.kill();
+                }
+            }
         }
     }
 

@@ -55,7 +55,7 @@ pub use devices::{
     DeviceBus, DeviceOptions, Devices, DevicesError, Endpoint, EndpointError, laser_model,
 };
 pub use handles::{HandInput, HandleGeometry, HandleMount};
-pub use inject::{InjectedFault, needs_virtual_bus};
+pub use inject::{InjectedFault, ProgramEnd, needs_virtual_bus};
 pub use report::{
     BusRecord, BusReport, CycleObservation, FullStackReport, RunRecord, SafetyMark, Spread,
     StreamIds, StreamReport,

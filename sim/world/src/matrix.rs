@@ -21,6 +21,13 @@
 //! * **recording**: a recording of the stop (kind fault, or stop for hands off) was written
 //!   during the run, nothing lost (every stream's `lost` 0, no cycle missing) and its cycles
 //!   cover the injection to the standstill (without one: to the standstill's bound).
+//!
+//! The program's own faults ([`ProgramFigures`]): for a SIGTERM the detection is the
+//! program's stop (its safety state *stopping*), the stop a controlled one, and the recording
+//! the shutdown's, and the shutdown must have disabled and NMT-stopped the drives; for a
+//! SIGKILL the program is gone, so the detection is the drives' own watchdog (both found the
+//! master's heartbeat lost), the stop their quick stop, and nothing may come from the program
+//! after it: no frame, no recording, the laser's port closed.
 
 use std::path::Path;
 use std::time::{Duration, Instant};
@@ -95,6 +102,108 @@ pub struct FaultRow {
     pub peak_violation_m: f64,
     /// The recording of the stop, and what is wrong with it.
     pub recording: Result<String, String>,
+    /// After a `program` fault (SIGTERM, SIGKILL): what the program did and left.
+    pub program: Option<ProgramFigures>,
+}
+
+/// What a `program` fault's row checks beyond the others' columns.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ProgramFigures {
+    /// Killed (SIGKILL), rather than stopped (SIGTERM).
+    pub killed: bool,
+    /// Per drive (left, right): from the injection to its watchdog finding the master's
+    /// heartbeat lost.
+    pub drive_watchdog: [Option<Duration>; 2],
+    /// Frames the program sent after the injection, and the last one's time from it.
+    pub frames_after: (usize, Option<Duration>),
+    /// This process's descriptors on the laser's pty before the injection and 1 ms after.
+    pub laser_port_fds: (usize, usize),
+    /// Recordings written after the injection.
+    pub recordings_after: usize,
+    /// Command lines the laser received after the injection.
+    pub laser_commands_after: u64,
+    /// SIGTERM: the shutdown's report.
+    pub shutdown: Option<rollator_robot::ShutdownReport>,
+}
+
+impl ProgramFigures {
+    fn of(end: &crate::ProgramEnd) -> ProgramFigures {
+        let since = |t: Instant| t.saturating_duration_since(end.at);
+        ProgramFigures {
+            killed: end.killed,
+            drive_watchdog: end.drive_watchdog.map(|t| t.map(since)),
+            frames_after: (end.frames_after.0, end.frames_after.1.map(since)),
+            laser_port_fds: end.laser_port_fds,
+            recordings_after: end.recordings_after,
+            laser_commands_after: end.laser_commands_after,
+            shutdown: end.shutdown.clone(),
+        }
+    }
+
+    /// When both drives' watchdogs had fired (a killed program's "detection").
+    fn both_watchdogs(&self) -> Option<Duration> {
+        let [left, right] = self.drive_watchdog;
+        left.zip(right).map(|(l, r)| l.max(r))
+    }
+
+    fn problems(&self) -> Vec<String> {
+        let mut problems = Vec::new();
+        if self.killed {
+            if self.frames_after.0 != 0 {
+                problems.push(format!(
+                    "the killed program sent {} frames after the kill (the last {:?} after it)",
+                    self.frames_after.0, self.frames_after.1
+                ));
+            }
+            if self.laser_port_fds.1 >= self.laser_port_fds.0 {
+                problems.push(format!(
+                    "the laser's port is still open ({} descriptors before the kill, {} after)",
+                    self.laser_port_fds.0, self.laser_port_fds.1
+                ));
+            }
+            if self.laser_commands_after != 0 {
+                problems.push(format!(
+                    "the laser received {} commands after the kill",
+                    self.laser_commands_after
+                ));
+            }
+            if self.recordings_after != 0 {
+                problems.push(format!(
+                    "{} recordings written after the kill",
+                    self.recordings_after
+                ));
+            }
+            for (side, fired) in ["left", "right"].iter().zip(self.drive_watchdog) {
+                if fired.is_none() {
+                    problems.push(format!(
+                        "the {side} drive's watchdog never found the master's heartbeat lost"
+                    ));
+                }
+            }
+        } else {
+            match &self.shutdown {
+                None => problems.push("the shutdown failed or did not finish".to_string()),
+                Some(report) => {
+                    if !(report.drives_disabled && report.master_stopped && report.nmt_stopped) {
+                        problems.push(format!(
+                            "shutdown incomplete: drives disabled {}, master stopped {}, NMT stopped {}",
+                            report.drives_disabled, report.master_stopped, report.nmt_stopped
+                        ));
+                    }
+                    if report.stop.is_none_or(|s| !s.standstill) {
+                        problems.push(format!(
+                            "the shutdown's stop did not end at a measured standstill: {:?}",
+                            report.stop
+                        ));
+                    }
+                    if report.recording.is_none() {
+                        problems.push("the shutdown wrote no recording".to_string());
+                    }
+                }
+            }
+        }
+        problems
+    }
 }
 
 /// When the stop can begin at the latest, from the injection: the detection bound, or, for a
@@ -117,6 +226,7 @@ pub fn stop_start_bound(kind: &FaultKind, config: &RobotConfig, period: Duration
         } => detection
             .max(watchdog(&config.drives.left))
             .max(watchdog(&config.drives.right)),
+        // A killed program: the drives' watchdog is the detection.
         _ => detection,
     }
 }
@@ -167,6 +277,15 @@ pub fn detection_bound(kind: &FaultKind, config: &RobotConfig, period: Duration)
         // there for hands_off_after_ms.
         FaultKind::HandsOff => ms(s.hands_off_after_ms) + ms(15),
         FaultKind::ControlStall { .. } => ms(s.control_stale_ms),
+        // The shutdown's stop request reaches the safety task at its next tick.
+        FaultKind::Sigterm => at_once,
+        // The drive's heartbeat consumer fires `watchdog_timeout_ms` after the master's last
+        // heartbeat, which came before the kill.
+        FaultKind::Sigkill => ms(config
+            .drives
+            .left
+            .watchdog_timeout_ms
+            .max(config.drives.right.watchdog_timeout_ms)),
         FaultKind::Overruns { late_us, .. } => {
             // Each late cycle takes its lateness (rounded up to the timer's millisecond) and
             // a period.
@@ -197,15 +316,25 @@ impl FaultRow {
             .safety
             .iter()
             .find(|m| m.at >= at && m.state != SafetyState::Armed);
-        let detection = mark.map(|m| m.at - at);
-        let stop = mark.and_then(|m| m.stop);
+        let program = record.program_end.as_ref().map(ProgramFigures::of);
+        let killed = program.as_ref().filter(|p| p.killed);
+        // Killed, the program has no more states: its drives' watchdog is what reacts.
+        let detected_at = match killed {
+            Some(p) => p.both_watchdogs().map(|d| at + d),
+            None => mark.map(|m| m.at),
+        };
+        let detection = detected_at.map(|t| t - at);
+        let stop = match killed {
+            Some(_) => detected_at.map(|_| StopKind::Quick),
+            None => mark.and_then(|m| m.stop),
+        };
         let speed_at = |t: Instant| {
             record
                 .timeline
                 .at_or_before(t)
                 .map_or(0.0, |s| s.v_mps.abs())
         };
-        let speed_at_detection_mps = speed_at(mark.map_or(at, |m| m.at));
+        let speed_at_detection_mps = speed_at(detected_at.unwrap_or(at));
         let deceleration_bound_mps2 = match stop {
             Some(StopKind::Quick) => record.quick_stop_mps2[0].min(record.quick_stop_mps2[1]),
             _ => config.controller.limits.stop_deceleration,
@@ -221,7 +350,7 @@ impl FaultRow {
         let after: Vec<&crate::TrueState> = states.iter().filter(|s| s.at >= at).collect();
         let still =
             |s: &crate::TrueState| rim_speeds(record, s).iter().all(|&v| v < STANDSTILL_MPS);
-        let from = mark.map_or(at, |m| m.at);
+        let from = detected_at.unwrap_or(at);
         let standstill_index = after.iter().position(|s| s.at >= from && still(s));
         let standstill = standstill_index.map(|i| after[i].at - at);
         let moved_after_standstill_m = standstill_index.map_or(0.0, |i| {
@@ -263,18 +392,52 @@ impl FaultRow {
             (None, Some(_)) => Some(at + standstill_bound),
             (None, None) => None,
         };
-        let recording = check_recording(record, at, cover_until, stop.is_none());
+        let wanted = match (&program, stop) {
+            (Some(p), _) if !p.killed => RecordingKind::Shutdown,
+            (_, None) => RecordingKind::Stop,
+            (_, Some(_)) => RecordingKind::Fault,
+        };
+        let recording = match killed {
+            Some(p) if p.recordings_after == 0 => Ok("nothing written after the kill".to_string()),
+            Some(p) => Err(format!("{} written after the kill", p.recordings_after)),
+            None => check_recording(record, at, cover_until, wanted),
+        };
         Some(FaultRow {
             scenario: record.scenario.name.clone(),
             fault: injected.spec.kind.label(),
-            reported: mark.map(|m| {
-                m.fault
-                    .clone()
-                    .unwrap_or_else(|| format!("{} (user's stop)", m.state))
-            }),
+            reported: match (&program, killed) {
+                (_, Some(p)) => {
+                    let ms = |d: Option<Duration>| {
+                        d.map_or("never".to_string(), |d| format!("{} ms", d.as_millis()))
+                    };
+                    Some(format!(
+                        "drives' watchdog: master heartbeat lost (left {}, right {}); from the \
+                         program after the kill: {} frames, {} laser commands, laser port {}",
+                        ms(p.drive_watchdog[0]),
+                        ms(p.drive_watchdog[1]),
+                        p.frames_after.0,
+                        p.laser_commands_after,
+                        if p.laser_port_fds.1 < p.laser_port_fds.0 {
+                            "closed"
+                        } else {
+                            "still open"
+                        }
+                    ))
+                }
+                (Some(_), None) => mark.map(|m| format!("{} (shutdown)", m.state)),
+                (None, _) => mark.map(|m| {
+                    m.fault
+                        .clone()
+                        .unwrap_or_else(|| format!("{} (user's stop)", m.state))
+                }),
+            },
             detection,
             detection_bound,
-            state: mark.map(|m| m.state),
+            state: if killed.is_some() {
+                None
+            } else {
+                mark.map(|m| m.state)
+            },
             stop,
             standstill,
             standstill_bound,
@@ -295,6 +458,7 @@ impl FaultRow {
             deceleration_bound_mps2,
             peak_violation_m,
             recording,
+            program,
         })
     }
 
@@ -350,6 +514,9 @@ impl FaultRow {
         if let Err(e) = &self.recording {
             problems.push(format!("recording: {e}"));
         }
+        if let Some(program) = &self.program {
+            problems.extend(program.problems());
+        }
         problems
     }
 
@@ -360,10 +527,16 @@ impl FaultRow {
                 format!("{:.0} ms", d.as_secs_f64() * 1e3)
             })
         };
-        let reaction = match (self.state, self.stop) {
-            (Some(state), Some(stop)) => format!("{state}, {stop:?} stop").to_lowercase(),
-            (Some(state), None) => format!("{state}, controlled stop (user's)"),
-            (None, _) => "none".to_string(),
+        let reaction = match (&self.program, self.state, self.stop) {
+            (Some(p), _, Some(_)) if p.killed => {
+                "program gone; drives' watchdog, quick stop".to_string()
+            }
+            (Some(_), Some(state), None) => {
+                format!("{state}, controlled stop (shutdown), drives disabled and NMT-stopped")
+            }
+            (_, Some(state), Some(stop)) => format!("{state}, {stop:?} stop").to_lowercase(),
+            (_, Some(state), None) => format!("{state}, controlled stop (user's)"),
+            (_, None, _) => "none".to_string(),
         };
         let verdict = if self.problems().is_empty() {
             "holds".to_string()
@@ -391,6 +564,9 @@ impl FaultRow {
             DECELERATION_MARGIN * 100.0,
             self.peak_violation_m * 1e3,
             match &self.recording {
+                Ok(r) if self.program.as_ref().is_some_and(|p| p.killed) => {
+                    format!("none: a killed process writes nothing ({r})")
+                }
                 Ok(r) => format!("complete ({r})"),
                 Err(e) => format!("**incomplete**: {e}"),
             },
@@ -417,13 +593,8 @@ fn check_recording(
     record: &RunRecord,
     injected: Instant,
     until: Option<Instant>,
-    users_stop: bool,
+    wanted: RecordingKind,
 ) -> Result<String, String> {
-    let wanted = if users_stop {
-        RecordingKind::Stop
-    } else {
-        RecordingKind::Fault
-    };
     let cycle_at = |t: Instant| record.cycles.iter().find(|c| c.start >= t).map(|c| c.cycle);
     let first = cycle_at(injected).ok_or("no control cycle after the injection")?;
     let last = match until {

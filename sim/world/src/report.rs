@@ -136,6 +136,8 @@ pub struct RunRecord {
     pub cpu: Duration,
     /// The scenario's `[[fault]]` entries as they were carried out.
     pub faults: Vec<crate::InjectedFault>,
+    /// After a `program` fault (SIGTERM, SIGKILL): what became of the program.
+    pub program_end: Option<crate::ProgramEnd>,
     /// The flight recorder's recordings of the run (its directories), oldest first.
     pub recordings: Vec<std::path::PathBuf>,
     /// Each drive's quick-stop deceleration (0x6085, also the ramp of its fault reaction) as

@@ -1,7 +1,8 @@
 //! One full-stack run: the devices and the world started, the unchanged robot program
 //! (`rollator_robot::start`) started against them, the user arming it, the scenario played
-//! from the instant it is armed, then the program's own shutdown; everything recorded in a
-//! [`RunRecord`].
+//! from the instant it is armed, then the program's own shutdown (unless a `program` fault
+//! stopped or killed it during the run: then the world goes on to the end without it, or with
+//! the shutdown it runs); everything recorded in a [`RunRecord`].
 //!
 //! On the in-process bus ([`BusChoice::Virtual`]) call [`run`] on a current-thread runtime
 //! with a paused clock: the program's control loop is then a task on that clock
@@ -21,7 +22,7 @@ use rollator_time::{Clock, TokioClock};
 use tokio::sync::broadcast::error::RecvError;
 
 use crate::devices::{DeviceBus, DeviceOptions, Devices, DevicesError};
-use crate::inject::{Injector, needs_virtual_bus};
+use crate::inject::{Injector, ProgramEnd, needs_virtual_bus};
 use crate::report::{BusRecord, CycleObservation, RunRecord, SafetyMark, StreamIds};
 use crate::setup::{BaseConfig, BusChoice, SetupError, laser_rate_hz, robot_config};
 use crate::tap::BusTap;
@@ -237,6 +238,11 @@ pub async fn run(
     let mut records = robot.cycle_records();
     let recordings = robot.recorder().map(|r| r.status());
     let mut status = robot.status();
+    // A `program` fault (SIGTERM, SIGKILL) takes it out of here.
+    let mut robot = Some(robot);
+    let mut records_open = true;
+    let mut status_open = true;
+    let mut program = ProgramWatch::default();
     let mut record = Recorder::default();
     record.status(&status.borrow_and_update(), TokioClock.now());
     // The robot is up and disarmed: the user takes hold of the handles.
@@ -253,7 +259,13 @@ pub async fn run(
             break;
         }
         if let Some(armed) = record.armed_at {
-            injector.apply_due(armed, now, &devices, &world, &robot);
+            if robot.is_some() && injector.program_step_due(armed, now) {
+                program.before_injection(&devices, &config);
+            }
+            injector.apply_due(armed, now, &devices, &world, &mut robot);
+            if injector.program_end.is_some() && !program.seen {
+                program.after_injection(&devices).await;
+            }
         }
         let next_fault = record
             .armed_at
@@ -261,7 +273,9 @@ pub async fn run(
             .unwrap_or(now + Duration::from_millis(50));
         if record.armed_at.is_none() && now >= gripped + arm_timeout {
             let doc = status.borrow().clone();
-            robot_down(robot).await;
+            if let Some(robot) = robot.take() {
+                robot_down(robot).await;
+            }
             return Err(RunError::NotArmed {
                 waited: arm_timeout,
                 state: doc.safety.state,
@@ -269,13 +283,20 @@ pub async fn run(
             });
         }
         tokio::select! {
-            received = records.recv() => match received {
+            received = records.recv(), if records_open => match received {
                 Ok(r) => record.cycles.push(observation(&r)),
                 Err(RecvError::Lagged(n)) => record.lost += n,
+                // The program is gone (stopped or killed by a `program` fault: the world goes
+                // on); otherwise the run is over.
+                Err(RecvError::Closed) if injector.program_end.is_some() => records_open = false,
                 Err(RecvError::Closed) => break,
             },
-            changed = status.changed() => {
+            changed = status.changed(), if status_open => {
                 if changed.is_err() {
+                    if injector.program_end.is_some() {
+                        status_open = false;
+                        continue;
+                    }
                     break;
                 }
                 let now = TokioClock.now();
@@ -311,7 +332,7 @@ pub async fn run(
     let jr3_counter_gaps = [0, 1].map(|i| at_end[i].saturating_sub(at_arming[i]));
     // The program hands its records over every few milliseconds: wait for the scenario's last.
     let drained = tokio::time::timeout(Duration::from_millis(200), async {
-        while record.cycles.last().is_none_or(|c| c.start < ended) {
+        while records_open && record.cycles.last().is_none_or(|c| c.start < ended) {
             match records.recv().await {
                 Ok(r) => record.cycles.push(observation(&r)),
                 Err(RecvError::Lagged(n)) => record.lost += n,
@@ -323,7 +344,28 @@ pub async fn run(
     if drained.is_err() {
         tracing::warn!("the program's last cycle records did not arrive");
     }
-    let shutdown = robot.shutdown().await;
+    let shutdown = match robot.take() {
+        Some(robot) => robot.shutdown().await.map(Some),
+        None => Ok(None),
+    };
+    // A SIGTERM's shutdown: its report (it is bounded by the stop timeout and a few seconds).
+    let terminated = match injector.terminated.take() {
+        Some(task) => match task.await {
+            Ok(Ok(report)) => Some(report),
+            Ok(Err(error)) => {
+                tracing::warn!(error = %rollator_robot::error_chain(&error), "the SIGTERM's shutdown failed");
+                None
+            }
+            Err(error) => {
+                tracing::warn!(error = %error, "the SIGTERM's shutdown did not finish");
+                None
+            }
+        },
+        None => None,
+    };
+    let program_end = injector
+        .program_end
+        .map(|(at, killed)| program.end(at, killed, terminated, &devices, &taps, &config));
     world.stop();
     let laser = devices.laser().stats();
     let quick_stop_mps2 = Side::BOTH.map(|side| quick_stop_deceleration(&devices, side));
@@ -364,6 +406,7 @@ pub async fn run(
             })
             .collect(),
         faults: std::mem::take(&mut injector.injected),
+        program_end,
         recordings: recordings
             .map(|r| r.borrow().written.clone())
             .unwrap_or_default(),
@@ -400,6 +443,119 @@ pub fn run_blocking(
     }
     .map_err(RunError::Runtime)?;
     runtime.block_on(run(scenario, base, policy, options))
+}
+
+/// What the run notes around a `program` fault, for [`ProgramEnd`].
+#[derive(Debug, Default)]
+struct ProgramWatch {
+    /// The injection was seen (the figures after it taken).
+    seen: bool,
+    /// The laser's pty's target, and how many of this process's descriptors had it open
+    /// before the injection, and after it.
+    laser_port: Option<PathBuf>,
+    fds: (usize, usize),
+    /// Recordings in the recorder's directory before the injection.
+    recordings: usize,
+    /// Command lines the laser had answered before the injection.
+    laser_commands: u64,
+}
+
+impl ProgramWatch {
+    /// Just before any step is carried out (cheap enough at the run loop's pace: a
+    /// directory listing).
+    fn before_injection(&mut self, devices: &Devices, config: &RobotConfig) {
+        self.laser_port = std::fs::canonicalize(devices.laser().path()).ok();
+        self.fds.0 = self.port_fds();
+        self.laser_commands = devices.laser().stats().commands;
+        self.recordings = rollator_robot::recorder::list_recordings(&config.recorder.directory)
+            .map_or(0, |r| r.len());
+    }
+
+    /// 1 ms after the injection: the runtime has dropped a killed program's cancelled tasks
+    /// (their endpoints and ports) by then; the drives' events from here on.
+    async fn after_injection(&mut self, devices: &Devices) {
+        self.seen = true;
+        for side in Side::BOTH {
+            devices.drive(side).take_events();
+        }
+        tokio::time::sleep(Duration::from_millis(1)).await;
+        self.fds.1 = self.port_fds();
+    }
+
+    fn port_fds(&self) -> usize {
+        let Some(port) = &self.laser_port else {
+            return 0;
+        };
+        std::fs::read_dir("/proc/self/fd").map_or(0, |dir| {
+            dir.filter_map(Result::ok)
+                .filter(|fd| std::fs::read_link(fd.path()).is_ok_and(|target| &target == port))
+                .count()
+        })
+    }
+
+    fn end(
+        &self,
+        at: Instant,
+        killed: bool,
+        shutdown: Option<rollator_robot::ShutdownReport>,
+        devices: &Devices,
+        taps: &[BusTap],
+        config: &RobotConfig,
+    ) -> ProgramEnd {
+        let master = config.drives.master_node;
+        let drive_watchdog = Side::BOTH.map(|side| {
+            devices
+                .drive(side)
+                .take_events()
+                .into_iter()
+                .find_map(|event| match event {
+                    rollator_drive_emulator::DriveEvent::HeartbeatLost { at: lost, node }
+                        if node == master && lost >= at =>
+                    {
+                        Some(lost)
+                    }
+                    _ => None,
+                })
+        });
+        let nodes = [config.drives.left.node, config.drives.right.node].map(u32::from);
+        let from_program = |bus: usize, id: u32| {
+            let sync = id == StreamIds::SYNC;
+            if bus > 0 {
+                return sync;
+            }
+            let node = id & 0x7F;
+            let function = id & 0x780;
+            let to_drive =
+                nodes.contains(&node) && matches!(function, 0x200 | 0x300 | 0x400 | 0x500 | 0x600);
+            id == 0x000 || sync || to_drive || id == 0x700 + u32::from(master)
+        };
+        let after: Vec<Instant> = taps
+            .iter()
+            .enumerate()
+            .flat_map(|(bus, tap)| {
+                tap.frames()
+                    .into_iter()
+                    .filter(move |f| f.at > at && from_program(bus, f.id))
+                    .map(|f| f.at)
+            })
+            .collect();
+        let recordings = rollator_robot::recorder::list_recordings(&config.recorder.directory)
+            .map_or(0, |r| r.len());
+        ProgramEnd {
+            at,
+            killed,
+            shutdown,
+            drive_watchdog,
+            frames_after: (after.len(), after.iter().max().copied()),
+            laser_port_fds: self.fds,
+            recordings_after: recordings.saturating_sub(self.recordings),
+            laser_commands_after: devices
+                .laser()
+                .stats()
+                .commands
+                .saturating_sub(self.laser_commands),
+        }
+    }
 }
 
 /// Shuts the program down after a failed run, logging how that went.

@@ -213,6 +213,8 @@ pub struct RunningRobot {
     stop_bridges: watch::Sender<bool>,
     handles_task: JoinHandle<[Jr3Driver<AnyTransport>; 2]>,
     laser_task: JoinHandle<LaserHandle>,
+    /// The SCIP driver's task (owned by the feet task's handle), for [`RunningRobot::kill`].
+    laser_driver: tokio::task::AbortHandle,
     background: Vec<JoinHandle<()>>,
     notifier: Option<Notifier>,
     shared: Arc<Mutex<SharedHealth>>,
@@ -797,6 +799,7 @@ pub async fn start(config: RobotConfig, platform: Platform) -> Result<RunningRob
         Arc::clone(&shared),
         bridges_stop.clone(),
     ));
+    let laser_driver = laser.abort_handle();
     let laser_task = tokio::spawn(
         tasks::feet(
             laser,
@@ -976,6 +979,7 @@ pub async fn start(config: RobotConfig, platform: Platform) -> Result<RunningRob
                     stop_bridges,
                     handles_task,
                     laser_task,
+                    laser_driver,
                     background,
                     notifier: None,
                     shared,
@@ -1021,6 +1025,7 @@ pub async fn start(config: RobotConfig, platform: Platform) -> Result<RunningRob
         stop_bridges,
         handles_task,
         laser_task,
+        laser_driver,
         background,
         notifier,
         shared,
@@ -1223,6 +1228,38 @@ impl RunningRobot {
             _ = interrupt.recv() => tracing::info!("SIGINT"),
         }
         self.shutdown().await
+    }
+
+    /// The in-process stand-in for the process being killed (SIGKILL), for the simulator's
+    /// fault matrix: every task of the program (the CANopen master, the safety monitor, the
+    /// bridges, the JR3 and SCIP drivers, diagnostics, the flight recorder) and the
+    /// virtual-time control loop are cancelled at once, with no stop sequence: no stop, no
+    /// disable, no NMT Stop, no QT, nothing written; the program's bus endpoints and the
+    /// laser's port close when the runtime drops the cancelled tasks. The drives then stop by
+    /// their own watchdog on the master's lost heartbeat. The real-time control thread cannot
+    /// be killed in process: it is asked to stop and ends after its current cycle. The real
+    /// signals are tested on the `rollator run` binary (tests/tests/vcan_robot.rs).
+    pub fn kill(mut self) {
+        if let Some(LoopHandle::Task(task)) = &self.control_loop {
+            task.abort();
+        }
+        self.control.request_shutdown();
+        self.bus_task.abort();
+        self.safety_task.abort();
+        self.handles_task.abort();
+        self.laser_task.abort();
+        self.laser_driver.abort();
+        for task in self.background.drain(..) {
+            task.abort();
+        }
+        if let Some(recorder) = &self.recorder {
+            recorder.stop();
+        }
+        // A real-time thread ends on its own (it was asked to); joined elsewhere, as waiting
+        // for it here would be more than a killed process does.
+        if let Some(LoopHandle::Thread(thread)) = self.control_loop.take() {
+            std::thread::spawn(move || drop(thread));
+        }
     }
 
     /// How long the program has been running.

@@ -385,7 +385,8 @@ impl FlightRecorder {
         path
     }
 
-    fn stop(&self) {
+    /// Ends the recorder's tasks (the writer included) without writing.
+    pub(crate) fn stop(&self) {
         for task in lock(&self.tasks).drain(..) {
             task.abort();
         }
