@@ -313,8 +313,7 @@ impl Jr3EmulatorCore {
         if self.state != FirmwareState::Ready || self.streaming == Streaming::Off {
             return;
         }
-        let elapsed = now.saturating_duration_since(self.epoch);
-        let due = (elapsed.as_nanos() / SENSOR_SAMPLE_PERIOD.as_nanos()) as u64;
+        let due = self.samples_at(now);
         let n = due.saturating_sub(self.samples);
         if n == 0 {
             return;
@@ -334,7 +333,18 @@ impl Jr3EmulatorCore {
         }
     }
 
+    /// The sample count at `at` (the sample clock's, without advancing it).
+    fn samples_at(&self, at: Instant) -> u64 {
+        let elapsed = at.saturating_duration_since(self.epoch);
+        (elapsed.as_nanos() / SENSOR_SAMPLE_PERIOD.as_nanos()) as u64
+    }
+
     fn send_pair(&mut self) {
+        let counter = self.counter();
+        self.send_pair_counted(counter);
+    }
+
+    fn send_pair_counted(&mut self, counter: u16) {
         let fs = &self.config.full_scales;
         let mut raw = [0i16; 6];
         for (i, r) in raw.iter_mut().enumerate() {
@@ -347,7 +357,6 @@ impl Jr3EmulatorCore {
             // The firmware's fixed-point conversion clamps at the 16-bit range.
             *r = counts.clamp(i16::MIN as f64, i16::MAX as f64) as i16;
         }
-        let counter = self.counter();
         let moments_counter = if self.corrupt_pairs > 0 {
             self.corrupt_pairs -= 1;
             counter.wrapping_add(1)
@@ -437,7 +446,12 @@ impl Machine for Jr3EmulatorCore {
                 self.stats.syncs += 1;
                 if self.state == FirmwareState::Ready && self.streaming == Streaming::Sync {
                     self.advance_to(now);
-                    self.send_pair();
+                    // In real time a SYNC can reach the core after a wrench update already
+                    // advanced the sample clock past the SYNC's time on the wire: its pair
+                    // carries the counter of that time, as the board's would (in virtual time
+                    // the clock is never ahead, and this is the current counter).
+                    let counter = self.samples_at(now).min(self.samples) as u16;
+                    self.send_pair_counted(counter);
                 }
             }
             Ok(HostMessage::Command(node, command)) if node == self.config.node => {
@@ -514,6 +528,42 @@ mod tests {
         );
         core.handle_input(&Command::Stop.encode(node()), t0 + Duration::from_millis(2));
         assert_eq!(core.counter(), 0);
+    }
+
+    #[test]
+    fn a_sync_that_arrives_after_a_later_wrench_update_carries_its_own_counter() {
+        // In real time the world may set the wrench (advancing the sample clock to its now)
+        // before a SYNC stamped earlier on the wire reaches the core: the pair must still
+        // count the samples up to the SYNC, or the host sees a step of 0 and then a gap.
+        let t0 = ManualClock::new().now();
+        let mut config = EmulatorConfig::new(node());
+        config.boot_time = Duration::ZERO;
+        let mut core = Jr3EmulatorCore::new(config, t0);
+        core.handle_timeout(t0);
+        core.handle_input(
+            &Command::StartSync {
+                cutoff: Cutoff::NONE,
+            }
+            .encode(node()),
+            t0,
+        );
+        let counters = |core: &mut Jr3EmulatorCore| -> Vec<u16> {
+            replies(core)
+                .into_iter()
+                .filter_map(|r| match r {
+                    Reply::Forces(t) => Some(t.counter),
+                    _ => None,
+                })
+                .collect()
+        };
+        counters(&mut core);
+        let ms = Duration::from_millis;
+        core.handle_input(&rollator_jr3::sync_frame(), t0 + ms(1));
+        core.set_true_wrench(Wrench::default(), t0 + ms(3));
+        core.handle_input(&rollator_jr3::sync_frame(), t0 + ms(2));
+        core.handle_input(&rollator_jr3::sync_frame(), t0 + ms(3));
+        // 7.78 samples per ms: 1 ms -> 7, 2 ms -> 15, 3 ms -> 23.
+        assert_eq!(counters(&mut core), [7, 15, 23]);
     }
 
     #[test]
