@@ -117,8 +117,10 @@ fn every_fault_of_the_matrix_stops_the_robot_within_its_bounds() {
             // The stop itself is held to its bounds; what follows it is the free wheel's.
             problems.retain(|p| !p.contains("standstill") && !p.contains("after standing still"));
         }
-        problems.extend(program_problems(&kind, &row));
         for problem in problems {
+            failures.push(format!("{}: {problem}", row.fault));
+        }
+        for problem in program_problems(&kind, &row) {
             failures.push(format!("{}: {problem}", row.fault));
         }
         rows.push(row);
