@@ -14,9 +14,10 @@
 //!    [`LegDetection`]s, with the width of their silhouette;
 //! 4. legs are not all 55 mm circles (35-90 mm, often elliptical): each tracked leg learns its
 //!    silhouette half-width and its depth along the line of sight from the scans where it was
-//!    seen whole (the range profile of its visible side), and every scan places the leg's
-//!    centre by that learnt shape rather than by the circle's curvature, which for a leg 1.3
-//!    times deeper than wide is 15-35 mm off;
+//!    seen whole (a running least squares of the range profile of its visible side over those
+//!    scans, bounded by the silhouette's tangent rays), and every scan places the leg's centre
+//!    by that learnt shape rather than by the circle's curvature, which for a leg 1.3 times
+//!    deeper than wide is 15-35 mm off;
 //! 5. a new track starts from the pair of legs nearest the nominal user position; afterwards
 //!    detections are matched to the two tracked legs inside a gate (global nearest neighbour,
 //!    left and right never swap), each leg and the midpoint run a Kalman filter (constant
