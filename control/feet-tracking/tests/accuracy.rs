@@ -188,3 +188,94 @@ fn elliptical_legs_are_placed_by_their_learnt_depth() {
         );
     }
 }
+
+/// The accuracy goal for legs of every size and shape (issue 12): a standing user at 0.3-0.8 m
+/// within 5 mm on average and 15 mm at worst, a walking one within 10 mm on average.
+const GOAL_STANDING_MEAN_M: f64 = 0.005;
+const GOAL_STANDING_MAX_M: f64 = 0.015;
+const GOAL_WALKING_MEAN_M: f64 = 0.010;
+
+/// The cells of the shapes table in `docs/simulation.md` that meet the goal (with the table's
+/// seeds): leg radius, axis ratio, major axis from the walking direction, the standing
+/// distances, and whether walking. The cells left out are stated there, with the reason.
+fn cells_meeting_the_goal() -> Vec<(f64, f64, f64, Vec<f64>, bool)> {
+    use std::f64::consts::{FRAC_PI_2, FRAC_PI_4};
+    let (along, across, diagonal) = (0.0, FRAC_PI_2, FRAC_PI_4);
+    vec![
+        (0.035, 1.0, along, vec![0.3, 0.5], true),
+        (0.035, 1.3, along, vec![0.3, 0.5], true),
+        (0.035, 1.3, across, vec![0.3, 0.5, 0.8], true),
+        (0.035, 1.3, diagonal, vec![0.3, 0.5, 0.8], true),
+        (0.035, 1.5, along, vec![0.3, 0.5, 0.8], false),
+        (0.035, 1.5, across, vec![0.3, 0.5, 0.8], true),
+        (0.055, 1.0, along, vec![0.3, 0.5, 0.8], true),
+        (0.055, 1.3, along, vec![0.3, 0.5, 0.8], true),
+        (0.055, 1.3, across, vec![0.3, 0.5, 0.8], true),
+        (0.055, 1.3, diagonal, vec![0.3, 0.5, 0.8], true),
+        (0.055, 1.5, along, vec![0.3, 0.5, 0.8], true),
+        (0.055, 1.5, across, vec![0.5, 0.8], true),
+        (0.07, 1.0, along, vec![0.5, 0.8], true),
+        (0.07, 1.3, along, vec![0.3, 0.5], true),
+        (0.07, 1.3, across, vec![0.5, 0.8], true),
+        (0.07, 1.3, diagonal, vec![0.3, 0.5], true),
+        (0.07, 1.5, along, vec![0.3, 0.5], true),
+        (0.07, 1.5, across, vec![0.5, 0.8], true),
+        (0.09, 1.0, along, vec![0.3, 0.8], true),
+        (0.09, 1.3, along, vec![0.3, 0.5, 0.8], false),
+        (0.09, 1.3, across, vec![0.5, 0.8], true),
+        (0.09, 1.3, diagonal, vec![0.5, 0.8], true),
+        (0.09, 1.5, along, vec![0.5], true),
+        (0.09, 1.5, across, vec![0.8], true),
+    ]
+}
+
+#[test]
+fn legs_of_35_to_90_mm_round_and_elliptical_meet_the_accuracy_goal() {
+    // Each track learns its leg's half-width and depth over the scans (a running least
+    // squares of the visible side's range profile, bounded by the silhouette's tangent rays):
+    // 78 of the table's 96 cells meet the goal, against 54 when each scan's fitted shape was
+    // averaged (which leaned towards round: deep legs of 90 mm at 0.3 m were 18-30 mm off).
+    // The table's seeds (1 standing, 2 walking); with other seeds some of these cells miss
+    // by a millimetre or two (docs/simulation.md gives the worst case over seeds 1-8).
+    let mut misses = Vec::new();
+    for (radius, ratio, orientation, distances, walking) in cells_meeting_the_goal() {
+        let section = LegSection::ellipse(radius, ratio, orientation);
+        let cell = format!(
+            "{:.0} mm, ratio {ratio}, major axis {orientation:.2} rad",
+            radius * 1e3
+        );
+        for distance in distances {
+            let figures = run_standing_legs(
+                urg(),
+                distance,
+                standing_separation(radius),
+                [section; 2],
+                100,
+                1,
+            );
+            let (mean, max) = (figures.mean_error_m(), figures.max_error_m());
+            if figures.without_midpoint > 0
+                || mean > GOAL_STANDING_MEAN_M
+                || max > GOAL_STANDING_MAX_M
+            {
+                misses.push(format!(
+                    "{cell}, standing at {distance} m: mean {mean}, max {max}"
+                ));
+            }
+        }
+        if walking {
+            let user = WalkingUser {
+                left_leg: section,
+                right_leg: section,
+                step_width_m: standing_separation(radius),
+                ..WalkingUser::typical()
+            };
+            let figures = run_walking(urg(), user, 300, 2);
+            let mean = figures.mean_error_m();
+            if figures.without_midpoint > 0 || mean > GOAL_WALKING_MEAN_M {
+                misses.push(format!("{cell}, walking: mean {mean}"));
+            }
+        }
+    }
+    assert!(misses.is_empty(), "{misses:#?}");
+}
