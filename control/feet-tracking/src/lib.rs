@@ -26,9 +26,9 @@
 //!    inside the region) and picked up again by pairing when it reappears; after too long
 //!    without legs, or with one leg only, the track is reported [`TrackStatus::Lost`].
 //!
-//! Measured on emulated URG-04LX scans (10 mm noise): midpoint error 1-3 mm mean for a
-//! standing user at 0.3-0.8 m, 4 mm for a user walking at 0.8 m/s; round legs of 35-90 mm
-//! 1.3-6 mm; elliptical legs in `docs/simulation.md`
+//! Measured on emulated URG-04LX scans (10 mm noise): midpoint error 3-4 mm mean for a
+//! standing user at 0.3-0.8 m, 4.5 mm for a user walking at 0.8 m/s; legs of 35-90 mm, round
+//! and elliptical, in `docs/simulation.md`
 //! (`cargo run --release -p rollator-feet-tracking --example accuracy [-- --shapes]`).
 //!
 //! Start at [`FeetTracker::update`]. The input is a borrowed [`ScanView`] (ranges in metres or
