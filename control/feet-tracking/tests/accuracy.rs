@@ -229,16 +229,20 @@ fn cells_meeting_the_goal() -> Vec<(f64, f64, f64, Vec<f64>, bool)> {
     ]
 }
 
-#[test]
-fn legs_of_35_to_90_mm_round_and_elliptical_meet_the_accuracy_goal() {
+/// Runs the cells of `radius` that meet the goal and asserts it on every one.
+fn assert_the_goal_for_legs_of(radius_m: f64) {
     // Each track learns its leg's half-width and depth over the scans (a running least
     // squares of the visible side's range profile, bounded by the silhouette's tangent rays):
     // 78 of the table's 96 cells meet the goal, against 54 when each scan's fitted shape was
     // averaged (which leaned towards round: deep legs of 90 mm at 0.3 m were 18-30 mm off).
     // The table's seeds (1 standing, 2 walking); with other seeds some of these cells miss
     // by a millimetre or two (docs/simulation.md gives the worst case over seeds 1-8).
-    let mut misses = Vec::new();
+    let (mut misses, mut rows) = (Vec::new(), 0);
     for (radius, ratio, orientation, distances, walking) in cells_meeting_the_goal() {
+        if radius != radius_m {
+            continue;
+        }
+        rows += 1;
         let section = LegSection::ellipse(radius, ratio, orientation);
         let cell = format!(
             "{:.0} mm, ratio {ratio}, major axis {orientation:.2} rad",
@@ -277,5 +281,30 @@ fn legs_of_35_to_90_mm_round_and_elliptical_meet_the_accuracy_goal() {
             }
         }
     }
+    assert_eq!(
+        rows, 6,
+        "every shape of {radius_m} m legs has cells meeting the goal"
+    );
     assert!(misses.is_empty(), "{misses:#?}");
+}
+
+// One test per leg size, so that the runs go in parallel.
+#[test]
+fn legs_of_35_mm_round_and_elliptical_meet_the_accuracy_goal() {
+    assert_the_goal_for_legs_of(0.035);
+}
+
+#[test]
+fn legs_of_55_mm_round_and_elliptical_meet_the_accuracy_goal() {
+    assert_the_goal_for_legs_of(0.055);
+}
+
+#[test]
+fn legs_of_70_mm_round_and_elliptical_meet_the_accuracy_goal() {
+    assert_the_goal_for_legs_of(0.07);
+}
+
+#[test]
+fn legs_of_90_mm_round_and_elliptical_meet_the_accuracy_goal() {
+    assert_the_goal_for_legs_of(0.09);
 }
