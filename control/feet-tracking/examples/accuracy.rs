@@ -1,8 +1,7 @@
 //! Prints the feet-tracking accuracy on emulated, noisy scans.
 //!
 //! `cargo run --release -p rollator-feet-tracking --example accuracy` (lasers and gaits), or
-//! `... --example accuracy -- --shapes` (legs of 35-90 mm radius, round and elliptical), or
-//! `... --example accuracy -- --shapes --worst` (the same, worst case over four seeds).
+//! `... --example accuracy -- --shapes` (legs of 35-90 mm radius, round and elliptical).
 
 #[path = "../tests/support/mod.rs"]
 mod support;
@@ -15,13 +14,7 @@ use support::{
 
 fn main() {
     if std::env::args().any(|a| a == "--shapes") {
-        // Standing and walking seeds: the table's, or four of each for the worst case.
-        let seeds: &[(u64, u64)] = if std::env::args().any(|a| a == "--worst") {
-            &[(1, 2), (3, 4), (5, 6), (7, 8)]
-        } else {
-            &[(1, 2)]
-        };
-        print_shapes(seeds);
+        print_shapes();
         return;
     }
     let lasers = [
@@ -91,23 +84,14 @@ fn main() {
     }
 }
 
-/// Legs of every size and shape on the URG-04LX: the shapes tables of `docs/simulation.md`,
-/// the worst mean and the worst max over the `(standing, walking)` seeds.
-fn print_shapes(seeds: &[(u64, u64)]) {
+/// Legs of every size and shape on the URG-04LX: the second table of `docs/simulation.md`.
+fn print_shapes() {
     let laser = rear_laser(ScanGeometry::urg_04lx(), RangeNoise::URG_04LX);
     println!();
     println!(
         "| leg radius mm | axis ratio | major axis | standing 0.3 m mean/max mm | standing 0.5 m | standing 0.8 m | walking 0.8 m/s mean/max mm |"
     );
     println!("|---|---|---|---|---|---|---|");
-    let worst = |figures: &mut dyn FnMut(u64) -> support::RunFigures, walking: bool| {
-        seeds
-            .iter()
-            .fold((0.0f64, 0.0f64), |(mean, max), &(standing, walk)| {
-                let f = figures(if walking { walk } else { standing });
-                (mean.max(f.mean_error_m()), max.max(f.max_error_m()))
-            })
-    };
     for radius in [0.035, 0.055, 0.07, 0.09] {
         for (ratio, orientation, label) in [
             (1.0, 0.0, "round"),
@@ -120,20 +104,19 @@ fn print_shapes(seeds: &[(u64, u64)]) {
             let section = LegSection::ellipse(radius, ratio, orientation);
             let mut row = format!("| {:.0} | {ratio} | {label} |", radius * 1e3);
             for distance in [0.3, 0.5, 0.8] {
-                let (mean, max) = worst(
-                    &mut |seed| {
-                        run_standing_legs(
-                            laser,
-                            distance,
-                            standing_separation(radius),
-                            [section; 2],
-                            100,
-                            seed,
-                        )
-                    },
-                    false,
+                let f = run_standing_legs(
+                    laser,
+                    distance,
+                    standing_separation(radius),
+                    [section; 2],
+                    100,
+                    1,
                 );
-                row += &format!(" {:.1} / {:.1} |", mean * 1e3, max * 1e3);
+                row += &format!(
+                    " {:.1} / {:.1} |",
+                    f.mean_error_m() * 1e3,
+                    f.max_error_m() * 1e3
+                );
             }
             let user = WalkingUser {
                 left_leg: section,
@@ -141,8 +124,12 @@ fn print_shapes(seeds: &[(u64, u64)]) {
                 step_width_m: standing_separation(radius),
                 ..WalkingUser::typical()
             };
-            let (mean, max) = worst(&mut |seed| run_walking(laser, user, 300, seed), true);
-            row += &format!(" {:.1} / {:.1} |", mean * 1e3, max * 1e3);
+            let f = run_walking(laser, user, 300, 2);
+            row += &format!(
+                " {:.1} / {:.1} |",
+                f.mean_error_m() * 1e3,
+                f.max_error_m() * 1e3
+            );
             println!("{row}");
         }
     }

@@ -86,11 +86,10 @@ pub struct FeetTrackerConfig {
     /// Fits whose RMS residual exceeds this are not legs (walls, clutter), metres.
     pub leg_fit_max_rms_m: f64,
     /// How far a leg's depth (along the line of sight) may differ from its half-width (a round
-    /// leg), one standard deviation, metres: the prior of each track's shape estimate.
+    /// leg), one standard deviation, metres: the prior of each scan's shape fit.
     pub leg_depth_sd_m: f64,
-    /// Weight of each scan in a tracked leg's learnt shape (a running least squares of the
-    /// range profile of its visible side over the scans where it was seen whole: the first
-    /// `1 / leg_shape_smoothing` scans count evenly, then older ones fade).
+    /// Weight of each scan in a tracked leg's learnt shape (curvature and width of its visible
+    /// side, fading averages; the first scans are averaged evenly).
     pub leg_shape_smoothing: f64,
     /// Standard deviation of one range reading, metres (URG-04LX: 10 mm below 1 m).
     pub range_noise_sd_m: f64,

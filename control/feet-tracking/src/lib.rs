@@ -14,10 +14,9 @@
 //!    [`LegDetection`]s, with the width of their silhouette;
 //! 4. legs are not all 55 mm circles (35-90 mm, often elliptical): each tracked leg learns its
 //!    silhouette half-width and its depth along the line of sight from the scans where it was
-//!    seen whole (a running least squares of the range profile of its visible side over those
-//!    scans, bounded by the silhouette's tangent rays), and every scan places the leg's centre
-//!    by that learnt shape rather than by the circle's curvature, which for a leg 1.3 times
-//!    deeper than wide is 15-35 mm off;
+//!    seen whole (the range profile of its visible side), and every scan places the leg's
+//!    centre by that learnt shape rather than by the circle's curvature, which for a leg 1.3
+//!    times deeper than wide is 15-35 mm off;
 //! 5. a new track starts from the pair of legs nearest the nominal user position; afterwards
 //!    detections are matched to the two tracked legs inside a gate (global nearest neighbour,
 //!    left and right never swap), each leg and the midpoint run a Kalman filter (constant
@@ -26,9 +25,9 @@
 //!    inside the region) and picked up again by pairing when it reappears; after too long
 //!    without legs, or with one leg only, the track is reported [`TrackStatus::Lost`].
 //!
-//! Measured on emulated URG-04LX scans (10 mm noise): midpoint error 3-4 mm mean for a
-//! standing user at 0.3-0.8 m, 4.5 mm for a user walking at 0.8 m/s; legs of 35-90 mm, round
-//! and elliptical, in `docs/simulation.md`
+//! Measured on emulated URG-04LX scans (10 mm noise): midpoint error 1-3 mm mean for a
+//! standing user at 0.3-0.8 m, 4 mm for a user walking at 0.8 m/s; round legs of 35-90 mm
+//! 1.3-6 mm; elliptical legs in `docs/simulation.md`
 //! (`cargo run --release -p rollator-feet-tracking --example accuracy [-- --shapes]`).
 //!
 //! Start at [`FeetTracker::update`]. The input is a borrowed [`ScanView`] (ranges in metres or

@@ -320,14 +320,10 @@ impl FeetTracker {
             return [leg.x_m, leg.y_m];
         }
         let roundness = (config.range_noise_sd_m / config.leg_depth_sd_m).powi(2);
-        if !leg.occluded {
-            shape.learn(
-                points,
-                &sight,
-                config.range_noise_sd_m,
-                roundness,
-                config.leg_shape_smoothing,
-            );
+        if !leg.occluded
+            && let Some(section) = shape::fit_section(points, &sight, roundness)
+        {
+            shape.learn(&section, config.leg_shape_smoothing);
         }
         // With an edge hidden the silhouette is not the leg's: keep the circle's line of sight
         // (across = 0) for the centre.
