@@ -102,7 +102,7 @@ impl CycleReplay {
         }
         let report = s.controller.step(&record.input);
         let (twist, command): (Twist, WheelSpeeds) = command_after_step(
-            &mut s.controller,
+            &s.controller,
             &report,
             record.followed,
             s.last_command,
