@@ -188,3 +188,21 @@ fn elliptical_legs_are_placed_by_their_learnt_depth() {
         );
     }
 }
+
+/// The supervisor holds the feet on `d_min` (0.1 m) in the paper's scenario: a tracker that is
+/// accurate only over the standing goal's 0.3-0.8 m moves the band where it matters most (a
+/// shape estimator that placed such a user 10-20 mm too far let the full stack sit 16 mm inside
+/// `d_min` for seconds). At 0.12 m the front of the legs is 65 mm from the laser. (At 0.1 m
+/// the leg centres lie on the tracker's region edge, `region.x_max_m` = -0.1.)
+#[test]
+fn a_user_on_the_near_edge_of_the_band_is_placed_as_accurately_as_farther_away() {
+    for (seed, distance) in [0.12, 0.15, 0.2].into_iter().enumerate() {
+        let figures = run_standing(urg(), distance, 100, 10 + seed as u64);
+        assert_eq!(figures.without_midpoint, 0, "{distance} m: {figures:?}");
+        assert_eq!(figures.coasting, 0, "{distance} m: a leg was missed");
+        let (mean, max) = (figures.mean_error_m(), figures.max_error_m());
+        eprintln!("{distance} m: mean {mean:.4} max {max:.4}");
+        assert!(mean <= 0.005, "{distance} m: mean error {mean} m");
+        assert!(max <= 0.015, "{distance} m: max error {max} m");
+    }
+}
