@@ -17,6 +17,14 @@
 //! own watchdog, with nothing from the program after the kill. The real signals are also
 //! tested on vcan with the `rollator run` binary in `tests/vcan_robot.rs`
 //! (`rollator_run_exits_0_on_sigterm_and_a_killed_one_is_stopped_by_the_drives_watchdog`).
+//!
+//! The CPU hog (`24-host-cpu-hog.toml`) has a test of its own: it runs in real time (a hog
+//! takes no virtual time), the emulated devices and the world on a runtime of their own at
+//! SCHED_FIFO 70 away from the hog's CPU, the program beside the hog with its control thread
+//! at SCHED_FIFO 80. A hog at normal priority needs no stop: the robot must stay armed, keep
+//! the band, and the control thread must never miss `safety.max_consecutive_overruns` (3)
+//! deadlines in a row; were it to stop, the stop is held to the bounds of every other row.
+//! It needs SCHED_FIFO (root, as CI runs): without, it fails saying so.
 
 use std::path::{Path, PathBuf};
 
@@ -92,18 +100,26 @@ fn program_problems(kind: &FaultKind, row: &FaultRow) -> Vec<String> {
     problems
 }
 
-#[test]
-fn every_fault_of_the_matrix_stops_the_robot_within_its_bounds() {
-    let work = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("fault-matrix");
+fn is_cpu_hog(kind: &FaultKind) -> bool {
+    matches!(kind, FaultKind::CpuHog { .. })
+}
+
+/// Runs the fault scenarios whose first fault `select` takes, holding each row to its
+/// bounds; returns the rows.
+fn run_rows(select: fn(&FaultKind) -> bool, work: &str) -> Vec<FaultRow> {
+    let work = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(work);
     let files = matrix::scenario_files(&faults_dir()).unwrap();
     // One scenario per fault kind of the issue that runs in process.
-    assert_eq!(files.len(), 23, "{files:?}");
+    assert_eq!(files.len(), 24, "{files:?}");
     let mut rows: Vec<FaultRow> = Vec::new();
     let mut failures = Vec::new();
     for file in &files {
         let scenario = rollator_sim::Scenario::load(file).unwrap();
         let kind = scenario.faults()[0].kind;
-        let (row, _) =
+        if !select(&kind) {
+            continue;
+        }
+        let (row, record) =
             matrix::run_scenario(file, &work).unwrap_or_else(|e| panic!("{}: {e}", file.display()));
         if leaves_a_drive_unpowered(&kind) && row.unpowered.is_empty() {
             failures.push(format!(
@@ -117,8 +133,42 @@ fn every_fault_of_the_matrix_stops_the_robot_within_its_bounds() {
         for problem in program_problems(&kind, &row) {
             failures.push(format!("{}: {problem}", row.fault));
         }
+        for problem in host_problems(&kind, &row, record.cycles_lost) {
+            failures.push(format!("{}: {problem}", row.fault));
+        }
         rows.push(row);
     }
     println!("{}", matrix::markdown(&rows));
     assert!(failures.is_empty(), "{}", failures.join("\n"));
+    rows
+}
+
+/// What only the CPU hog's row shows: it ran with a hog, the control thread ran through it,
+/// and the run lost no cycle record (its own loop was not starved either).
+fn host_problems(kind: &FaultKind, row: &FaultRow, cycles_lost: u64) -> Vec<String> {
+    let mut problems = Vec::new();
+    match (&row.host, is_cpu_hog(kind)) {
+        (None, true) => problems.push("not run with a CPU hog".to_string()),
+        (Some(host), true) if host.during.cycles == 0 => {
+            problems.push("no control cycle during the hog".to_string())
+        }
+        (Some(_), false) => problems.push("host figures on a fault that is no hog".to_string()),
+        _ => {}
+    }
+    if is_cpu_hog(kind) && cycles_lost != 0 {
+        problems.push(format!("{cycles_lost} cycle records lost by the run"));
+    }
+    problems
+}
+
+#[test]
+fn every_fault_of_the_matrix_stops_the_robot_within_its_bounds() {
+    let rows = run_rows(|kind| !is_cpu_hog(kind), "fault-matrix");
+    assert_eq!(rows.len(), 23);
+}
+
+#[test]
+fn a_cpu_hog_beside_the_program_leaves_the_robot_armed_or_stops_it_within_bounds() {
+    let rows = run_rows(is_cpu_hog, "fault-matrix-hog");
+    assert_eq!(rows.len(), 1);
 }

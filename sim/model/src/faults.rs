@@ -189,6 +189,21 @@ pub enum FaultKind {
     /// its control loop gone at once, no frame, nothing written); the drives stop by their
     /// own watchdog on the master's lost heartbeat.
     Sigkill,
+    /// `host`, `cpu_hog`: `threads` busy threads (default: one per core) spinning for
+    /// `duration_s` (default 1.0) beside the program, at normal priority (`policy`
+    /// `"other"`, SCHED_OTHER; `"fifo"` with `priority` 1..=99 for a real-time hog), pinned
+    /// to `cpu` (default: the program's control-thread CPU, or every CPU when it has none).
+    /// A hog takes no virtual time: a scenario with one runs in real time.
+    CpuHog {
+        /// Busy threads; `None`: one per core.
+        threads: Option<u32>,
+        /// How long they spin, s.
+        duration_s: f64,
+        /// The CPU they are pinned to; `None`: the control thread's, or none.
+        cpu: Option<usize>,
+        /// SCHED_FIFO priority; `None`: SCHED_OTHER.
+        fifo_priority: Option<i32>,
+    },
 }
 
 /// One checked fault entry.
@@ -207,6 +222,7 @@ const LASER_KINDS: &[&str] = &["unplugged", "garbage", "stalled", "corrupted_che
 const USER_KINDS: &[&str] = &["feet_lost", "hands_off"];
 const CONTROL_KINDS: &[&str] = &["stall", "overruns"];
 const PROGRAM_KINDS: &[&str] = &["sigterm", "sigkill"];
+const HOST_KINDS: &[&str] = &["cpu_hog"];
 const DEVICES: &[&str] = &[
     "drive.left",
     "drive.right",
@@ -218,6 +234,7 @@ const DEVICES: &[&str] = &[
     "user",
     "control_thread",
     "program",
+    "host",
 ];
 
 fn quoted(names: &[&str]) -> String {
@@ -328,6 +345,7 @@ impl FaultEntry {
             "user" => (USER_KINDS, "user"),
             "control_thread" => (CONTROL_KINDS, "control_thread"),
             "program" => (PROGRAM_KINDS, "program"),
+            "host" => (HOST_KINDS, "host"),
             other => {
                 problems.push(Problem {
                     key: format!("{key}.device"),
@@ -365,6 +383,7 @@ impl FaultEntry {
             ("laser", "corrupted_checksums") => &["scans"],
             ("control_thread", "stall") => &["duration_ms"],
             ("control_thread", "overruns") => &["cycles", "late_us"],
+            ("host", "cpu_hog") => &["threads", "duration_s", "cpu", "policy", "priority"],
             _ => &[],
         };
         let mut p = Parameters {
@@ -431,6 +450,45 @@ impl FaultEntry {
             },
             ("program", "sigterm") => FaultKind::Sigterm,
             ("program", "sigkill") => FaultKind::Sigkill,
+            ("host", "cpu_hog") => {
+                let threads = self
+                    .parameters
+                    .contains_key("threads")
+                    .then(|| p.integer("threads", 1..=1024, 1) as u32);
+                let cpu = self
+                    .parameters
+                    .contains_key("cpu")
+                    .then(|| p.integer("cpu", 0..=1023, 0) as usize);
+                let fifo = match self.parameters.get("policy") {
+                    None => false,
+                    Some(toml::Value::String(s)) if s == "other" => false,
+                    Some(toml::Value::String(s)) if s == "fifo" => true,
+                    Some(other) => {
+                        p.problem(
+                            "policy",
+                            format!("must be \"other\" (SCHED_OTHER) or \"fifo\", got {other}"),
+                        );
+                        false
+                    }
+                };
+                let fifo_priority = match (fifo, self.parameters.contains_key("priority")) {
+                    (true, _) => Some(p.integer("priority", 1..=99, 50) as i32),
+                    (false, true) => {
+                        p.problem(
+                            "priority",
+                            "only for policy = \"fifo\" (SCHED_OTHER has no priority)".into(),
+                        );
+                        None
+                    }
+                    (false, false) => None,
+                };
+                FaultKind::CpuHog {
+                    threads,
+                    duration_s: p.positive("duration_s", 1.0),
+                    cpu,
+                    fifo_priority,
+                }
+            }
             _ => unreachable!("the kinds were checked against the device's list above"),
         };
         problems.extend(p.problems);
@@ -493,6 +551,17 @@ impl FaultKind {
             }
             FaultKind::Sigterm => "program stopped (SIGTERM)".to_string(),
             FaultKind::Sigkill => "program killed (SIGKILL)".to_string(),
+            FaultKind::CpuHog {
+                threads,
+                duration_s,
+                fifo_priority,
+                ..
+            } => {
+                let threads = threads.map_or("one per core".to_string(), |n| n.to_string());
+                let policy =
+                    fifo_priority.map_or("SCHED_OTHER".to_string(), |p| format!("SCHED_FIFO {p}"));
+                format!("CPU hog ({threads} busy {policy} threads, {duration_s} s)")
+            }
         }
     }
 }
@@ -537,6 +606,18 @@ mod tests {
             .spec("fault[0]")
             .unwrap_err();
         assert_eq!(problems[0].key, "fault[0].parameters.signal");
+        let spec = entry("host", "cpu_hog", "threads = 2\ncpu = 1")
+            .spec("f")
+            .unwrap();
+        assert_eq!(
+            spec.kind,
+            FaultKind::CpuHog {
+                threads: Some(2),
+                duration_s: 1.0,
+                cpu: Some(1),
+                fifo_priority: None
+            }
+        );
         let spec = entry("laser", "unplugged", "replug_after_s = 2")
             .spec("f")
             .unwrap();
@@ -569,6 +650,18 @@ mod tests {
             keys,
             ["fault[1].parameters.speed", "fault[1].parameters.count"]
         );
+        let problems = entry("host", "cpu_hog", "threads = 0\npolicy = \"idle\"")
+            .spec("fault[4]")
+            .unwrap_err();
+        let keys: Vec<&str> = problems.iter().map(|p| p.key.as_str()).collect();
+        assert_eq!(
+            keys,
+            ["fault[4].parameters.threads", "fault[4].parameters.policy"]
+        );
+        let problems = entry("host", "cpu_hog", "priority = 50")
+            .spec("fault[4]")
+            .unwrap_err();
+        assert_eq!(problems[0].key, "fault[4].parameters.priority");
         let mut late = entry("user", "hands_off", "");
         late.time_s = -1.0;
         assert_eq!(late.spec("fault[3]").unwrap_err()[0].key, "fault[3].time_s");

@@ -55,6 +55,8 @@ enum Step {
     Delay(Duration, u32),
     Terminate,
     Kill,
+    /// Busy threads (count; SCHED_FIFO priority or SCHED_OTHER) for a time.
+    CpuHog(usize, Option<i32>, Duration),
 }
 
 /// What became of the program after a `program` fault (SIGTERM, SIGKILL), as the run saw it.
@@ -160,6 +162,19 @@ fn steps(spec: &FaultSpec) -> Vec<(f64, Step)> {
         }
         FaultKind::Sigterm => vec![(t, Step::Terminate)],
         FaultKind::Sigkill => vec![(t, Step::Kill)],
+        FaultKind::CpuHog {
+            threads,
+            duration_s,
+            fifo_priority,
+            ..
+        } => vec![(
+            t,
+            Step::CpuHog(
+                threads.map_or_else(crate::host::cpu_count, |n| n as usize),
+                fifo_priority,
+                Duration::from_secs_f64(duration_s),
+            ),
+        )],
     }
 }
 
@@ -180,6 +195,15 @@ pub(crate) struct Injector {
     pub(crate) program_end: Option<(Instant, bool)>,
     /// Deterministic noise for garbage bytes.
     noise: u64,
+    /// The CPUs a CPU hog is pinned to (empty: any).
+    pub(crate) hog_cpus: Vec<usize>,
+    hogs: Vec<crate::host::Hog>,
+    /// Each CPU hog's start and planned end (the instant clock), in order.
+    pub(crate) hog_spans: Vec<(Instant, Instant)>,
+    /// A hog thread that could not be pinned or prioritised.
+    pub(crate) hog_error: Option<String>,
+    /// CPU time the hogs' threads spent.
+    pub(crate) hog_cpu: Duration,
 }
 
 impl Injector {
@@ -200,6 +224,11 @@ impl Injector {
             terminated: None,
             program_end: None,
             noise: 0x9E37_79B9_7F4A_7C15,
+            hog_cpus: Vec::new(),
+            hogs: Vec::new(),
+            hog_spans: Vec::new(),
+            hog_error: None,
+            hog_cpu: Duration::ZERO,
         }
     }
 
@@ -324,13 +353,29 @@ impl Injector {
                     robot.kill();
                 }
             }
+            Step::CpuHog(threads, fifo, duration) => {
+                let hog = crate::host::Hog::start(threads, &self.hog_cpus, fifo, duration);
+                self.hog_spans.push(hog.span);
+                self.hogs.push(hog);
+            }
         }
     }
 
-    /// Stops the babbling nodes.
+    /// Stops the babbling nodes and the CPU hogs.
     pub(crate) fn stop(&mut self) {
         for task in self.babblers.drain(..) {
             task.abort();
+        }
+        for mut hog in self.hogs.drain(..) {
+            match hog.stop() {
+                Ok(cpu) => self.hog_cpu += cpu,
+                Err(error) => {
+                    self.hog_error.get_or_insert(format!(
+                        "a CPU hog thread could not be pinned to {:?} or given its priority: {error}",
+                        self.hog_cpus
+                    ));
+                }
+            }
         }
     }
 }

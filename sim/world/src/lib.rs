@@ -43,6 +43,7 @@
 
 mod devices;
 mod handles;
+pub mod host;
 mod inject;
 pub mod matrix;
 mod report;
@@ -57,8 +58,8 @@ pub use devices::{
 pub use handles::{HandInput, HandleGeometry, HandleMount};
 pub use inject::{InjectedFault, ProgramEnd, needs_virtual_bus};
 pub use report::{
-    BusRecord, BusReport, CycleObservation, FullStackReport, RunRecord, SafetyMark, Spread,
-    StreamIds, StreamReport,
+    BusRecord, BusReport, CycleObservation, FullStackReport, HostRecord, RunRecord, SafetyMark,
+    Spread, StreamIds, StreamReport,
 };
 pub use setup::{BaseConfig, BusChoice, SetupError};
 pub use world::{Overrides, Timeline, TrueState, UserPhase, World, WorldHandle, WorldSetup};

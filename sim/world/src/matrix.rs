@@ -29,6 +29,13 @@
 //! SIGKILL the program is gone, so the detection is the drives' own watchdog (both found the
 //! master's heartbeat lost), the stop their quick stop, and nothing may come from the program
 //! after it: no frame, no recording, the laser's port closed.
+//!
+//! A CPU hog beside the program ([`HostFigures`]) needs no stop: a hog at normal priority
+//! must leave the robot armed, the band kept and the control thread's missed deadlines in a
+//! row under `safety.max_consecutive_overruns`; the row gives the control thread's lateness
+//! and missed deadlines during the hog. If the program does stop, the stop is held to the
+//! bounds of every other row, with the stop to begin during the hog (or within
+//! `safety.control_stale_ms` of its end).
 
 use std::path::Path;
 use std::time::{Duration, Instant};
@@ -108,6 +115,154 @@ pub struct FaultRow {
     pub recording: Result<String, String>,
     /// After a `program` fault (SIGTERM, SIGKILL): what the program did and left.
     pub program: Option<ProgramFigures>,
+    /// A CPU hog: the control thread during it.
+    pub host: Option<HostFigures>,
+}
+
+/// The control thread's cycles in a span of a run.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CycleFigures {
+    /// Cycles that started in the span.
+    pub cycles: usize,
+    /// Of those, missed deadlines (overruns).
+    pub missed: usize,
+    /// The most missed deadlines in a row.
+    pub missed_in_a_row: usize,
+    /// Wake-up lateness, median and largest.
+    pub lateness_median: Duration,
+    /// Largest wake-up lateness.
+    pub lateness_max: Duration,
+}
+
+impl CycleFigures {
+    fn of(record: &RunRecord, from: Instant, to: Instant) -> CycleFigures {
+        let cycles: Vec<&crate::CycleObservation> = record
+            .cycles
+            .iter()
+            .filter(|c| c.start >= from && c.start < to)
+            .collect();
+        let mut lateness: Vec<Duration> = cycles.iter().map(|c| c.lateness).collect();
+        lateness.sort();
+        let (mut run, mut missed_in_a_row) = (0, 0);
+        for c in &cycles {
+            run = if c.overrun { run + 1 } else { 0 };
+            missed_in_a_row = missed_in_a_row.max(run);
+        }
+        CycleFigures {
+            cycles: cycles.len(),
+            missed: cycles.iter().filter(|c| c.overrun).count(),
+            missed_in_a_row,
+            lateness_median: lateness
+                .get(lateness.len() / 2)
+                .copied()
+                .unwrap_or_default(),
+            lateness_max: lateness.last().copied().unwrap_or_default(),
+        }
+    }
+
+    fn text(&self) -> String {
+        format!(
+            "{} cycles, {} missed deadlines ({} in a row at most), lateness median {} µs, max {:.2} ms",
+            self.cycles,
+            self.missed,
+            self.missed_in_a_row,
+            self.lateness_median.as_micros(),
+            self.lateness_max.as_secs_f64() * 1e3
+        )
+    }
+}
+
+/// What a CPU hog's row checks beyond the others' columns.
+#[derive(Debug, Clone, PartialEq)]
+pub struct HostFigures {
+    /// The control thread during the hog.
+    pub during: CycleFigures,
+    /// The control thread over as long a span just before the hog.
+    pub before: CycleFigures,
+    /// `safety.max_consecutive_overruns`: that many in a row are a fault.
+    pub max_consecutive_overruns: u32,
+    /// The hog's threads' CPU time.
+    pub hog_cpu: Duration,
+    /// How long the hog ran.
+    pub hog_span: Duration,
+    /// The hog's and the program's CPUs, the emulated hardware's (empty: every CPU), the
+    /// control thread's CPU and priority.
+    pub hog_cpus: Vec<usize>,
+    /// The emulated hardware's CPUs.
+    pub hardware_cpus: Vec<usize>,
+    /// The control thread's CPU and SCHED_FIFO priority.
+    pub control_thread: (Option<usize>, i32),
+    /// A hog thread that could not be pinned or prioritised.
+    pub hog_error: Option<String>,
+}
+
+impl HostFigures {
+    fn of(record: &RunRecord, config: &RobotConfig) -> Option<HostFigures> {
+        let host = record.host.as_ref()?;
+        let &(start, end) = host.hog_spans.first()?;
+        let span = end - start;
+        Some(HostFigures {
+            during: CycleFigures::of(record, start, end),
+            before: CycleFigures::of(record, start.checked_sub(span)?, start),
+            max_consecutive_overruns: config.safety.max_consecutive_overruns,
+            hog_cpu: host.hog_cpu,
+            hog_span: span,
+            hog_cpus: host.hog_cpus.clone(),
+            hardware_cpus: host.hardware_cpus.clone(),
+            control_thread: host.control_thread,
+            hog_error: host.hog_error.clone(),
+        })
+    }
+
+    fn problems(&self) -> Vec<String> {
+        let mut problems = Vec::new();
+        if let Some(e) = &self.hog_error {
+            problems.push(e.clone());
+        }
+        // A hog that did not spin tests nothing: its threads must have had CPU time (a
+        // quarter of the span: it is shared with the rest of the machine).
+        if self.hog_cpu < self.hog_span / 4 {
+            problems.push(format!(
+                "the hog spun only {:.0} ms of CPU time in {:.0} ms",
+                self.hog_cpu.as_secs_f64() * 1e3,
+                self.hog_span.as_secs_f64() * 1e3
+            ));
+        }
+        if self.during.missed_in_a_row >= self.max_consecutive_overruns as usize {
+            problems.push(format!(
+                "{} missed deadlines in a row during the hog, {} are a fault",
+                self.during.missed_in_a_row, self.max_consecutive_overruns
+            ));
+        }
+        problems
+    }
+
+    fn text(&self) -> String {
+        let cpus = |c: &[usize]| {
+            if c.is_empty() {
+                "any CPU".to_string()
+            } else {
+                format!(
+                    "CPU {}",
+                    c.iter().map(usize::to_string).collect::<Vec<_>>().join(",")
+                )
+            }
+        };
+        format!(
+            "control thread (SCHED_FIFO {}, {}) during the hog: {}; the {:.0} ms before: {}; hog: {:.2} s CPU on {}, program's tasks there too; devices and world on {} at SCHED_FIFO {}",
+            self.control_thread.1,
+            self.control_thread
+                .0
+                .map_or("any CPU".to_string(), |c| format!("CPU {c}")),
+            self.during.text(),
+            self.hog_span.as_secs_f64() * 1e3,
+            self.before.text(),
+            self.hog_cpu.as_secs_f64(),
+            cpus(&self.hog_cpus),
+            cpus(&self.hardware_cpus),
+            crate::host::HARDWARE_PRIORITY
+        )
+    }
 }
 
 /// What a `program` fault's row checks beyond the others' columns.
@@ -290,6 +445,11 @@ pub fn detection_bound(kind: &FaultKind, config: &RobotConfig, period: Duration)
             .left
             .watchdog_timeout_ms
             .max(config.drives.right.watchdog_timeout_ms)),
+        // A stop, if the hog causes one, begins while it spins or when the control thread's
+        // reports are found stale after it.
+        FaultKind::CpuHog { duration_s, .. } => {
+            Duration::from_secs_f64(duration_s) + ms(s.control_stale_ms)
+        }
         FaultKind::Overruns { late_us, .. } => {
             // Each late cycle takes its lateness (rounded up to the timer's millisecond) and
             // a period.
@@ -321,6 +481,10 @@ impl FaultRow {
             .iter()
             .find(|m| m.at >= at && m.state != SafetyState::Armed);
         let program = record.program_end.as_ref().map(ProgramFigures::of);
+        let host = HostFigures::of(record, config);
+        // A hog's row ends with the scenario: the program's own shutdown after it (its
+        // controlled stop) is no part of it. Every other row has stopped long before.
+        let until = host.as_ref().map(|_| record.ended);
         let killed = program.as_ref().filter(|p| p.killed);
         // Killed, the program has no more states: its drives' watchdog is what reacts.
         let detected_at = match killed {
@@ -351,7 +515,10 @@ impl FaultRow {
             + ramp
             + STANDSTILL_MARGIN;
 
-        let after: Vec<&crate::TrueState> = states.iter().filter(|s| s.at >= at).collect();
+        let after: Vec<&crate::TrueState> = states
+            .iter()
+            .filter(|s| s.at >= at && until.is_none_or(|end| s.at <= end))
+            .collect();
         let still =
             |s: &crate::TrueState| rim_speeds(record, s).iter().all(|&v| v < STANDSTILL_MPS);
         let from = detected_at.unwrap_or(at);
@@ -402,6 +569,7 @@ impl FaultRow {
             (_, Some(_)) => RecordingKind::Fault,
         };
         let recording = match killed {
+            _ if host.is_some() && mark.is_none() => Ok("no stop: nothing to record".to_string()),
             Some(p) if p.recordings_after == 0 => Ok("nothing written after the kill".to_string()),
             Some(p) => Err(format!("{} written after the kill", p.recordings_after)),
             None => check_recording(record, at, cover_until, wanted),
@@ -410,6 +578,9 @@ impl FaultRow {
             scenario: record.scenario.name.clone(),
             fault: injected.spec.kind.label(),
             reported: match (&program, killed) {
+                _ if host.is_some() && mark.is_none() => {
+                    Some("nothing: armed throughout".to_string())
+                }
                 (_, Some(p)) => {
                     let ms = |d: Option<Duration>| {
                         d.map_or("never".to_string(), |d| format!("{} ms", d.as_millis()))
@@ -463,12 +634,22 @@ impl FaultRow {
             peak_violation_m,
             recording,
             program,
+            host,
         })
     }
 
     /// What breaks a bound, in words; empty when the row holds.
     pub fn problems(&self) -> Vec<String> {
         let mut problems = Vec::new();
+        if let Some(host) = &self.host {
+            problems.extend(host.problems());
+            if self.detection.is_none() {
+                // No stop needed: the robot stayed armed; the band and the deceleration are
+                // still held below.
+                self.motion_problems(&mut problems);
+                return problems;
+            }
+        }
         match self.detection {
             None => problems.push("never detected: the robot stayed armed".to_string()),
             Some(d) if d > self.detection_bound + DETECTION_MARGIN => problems.push(format!(
@@ -500,6 +681,18 @@ impl FaultRow {
                 }
             ));
         }
+        self.motion_problems(&mut problems);
+        if let Err(e) = &self.recording {
+            problems.push(format!("recording: {e}"));
+        }
+        if let Some(program) = &self.program {
+            problems.extend(program.problems());
+        }
+        problems
+    }
+
+    /// The deceleration and the band, for every row.
+    fn motion_problems(&self, problems: &mut Vec<String>) {
         if self.max_deceleration_mps2
             > self.deceleration_bound_mps2 * (1.0 + self.deceleration_margin())
         {
@@ -517,13 +710,6 @@ impl FaultRow {
                 MAX_VIOLATION_M * 1e3
             ));
         }
-        if let Err(e) = &self.recording {
-            problems.push(format!("recording: {e}"));
-        }
-        if let Some(program) = &self.program {
-            problems.extend(program.problems());
-        }
-        problems
     }
 
     /// The deceleration bound's margin for this row's stop, a fraction of its deceleration.
@@ -552,22 +738,47 @@ impl FaultRow {
             (_, Some(state), None) => format!("{state}, controlled stop (user's)"),
             (_, None, _) => "none".to_string(),
         };
+        let no_stop = self.host.is_some() && self.detection.is_none();
+        let reported = match &self.host {
+            Some(host) => format!(
+                "{}; {}",
+                self.reported.as_deref().unwrap_or("-"),
+                host.text()
+            ),
+            None => self.reported.as_deref().unwrap_or("-").to_string(),
+        };
         let verdict = if self.problems().is_empty() {
             "holds".to_string()
         } else {
             format!("**fails**: {}", self.problems().join("; "))
         };
         format!(
-            "| {} | {} | {} (≤ {} + {}) | {} | {} (≤ {:.0} ms) | {:.0}{} | {:.2} (≤ {:.2}{}) | {:.1} | {} | {} |",
+            "| {} | {} | {} (≤ {} + {}) | {} | {} (≤ {:.0} ms) | {}{} | {:.2} (≤ {:.2}{}) | {:.1} | {} | {} |",
             self.fault,
-            self.reported.as_deref().unwrap_or("-"),
-            ms(self.detection),
+            reported,
+            if no_stop {
+                "no stop needed".to_string()
+            } else {
+                ms(self.detection)
+            },
             self.detection_bound.as_millis(),
             DETECTION_MARGIN.as_millis(),
-            reaction,
-            ms(self.standstill),
+            if no_stop {
+                "none needed: armed throughout".to_string()
+            } else {
+                reaction
+            },
+            if no_stop {
+                "none needed".to_string()
+            } else {
+                ms(self.standstill)
+            },
             self.standstill_bound.as_secs_f64() * 1e3,
-            self.moved_after_standstill_m * 1e3,
+            if no_stop {
+                "-".to_string()
+            } else {
+                format!("{:.0}", self.moved_after_standstill_m * 1e3)
+            },
             if self.unpowered.is_empty() {
                 String::new()
             } else {

@@ -138,6 +138,9 @@ pub struct RunRecord {
     pub faults: Vec<crate::InjectedFault>,
     /// After a `program` fault (SIGTERM, SIGKILL): what became of the program.
     pub program_end: Option<crate::ProgramEnd>,
+    /// A run with a CPU hog (in real time, on two runtimes): where things ran and when the
+    /// hog did.
+    pub host: Option<HostRecord>,
     /// The flight recorder's recordings of the run (its directories), oldest first.
     pub recordings: Vec<std::path::PathBuf>,
     /// Each drive's quick-stop deceleration (0x6085, also the ramp of its fault reaction) as
@@ -238,6 +241,24 @@ pub struct FullStackReport {
     pub wall_s: f64,
     /// Seconds of CPU time.
     pub cpu_s: f64,
+}
+
+/// Where a run with a CPU hog ran its parts, and when the hog spun.
+#[derive(Debug, Clone, PartialEq)]
+pub struct HostRecord {
+    /// The hog's and the program's CPUs (empty: every CPU).
+    pub hog_cpus: Vec<usize>,
+    /// The emulated hardware's and the world's CPUs (empty: every CPU), at SCHED_FIFO
+    /// [`crate::host::HARDWARE_PRIORITY`].
+    pub hardware_cpus: Vec<usize>,
+    /// Each hog's start and end.
+    pub hog_spans: Vec<(std::time::Instant, std::time::Instant)>,
+    /// A hog thread that could not be pinned or prioritised.
+    pub hog_error: Option<String>,
+    /// CPU time the hogs' threads spent.
+    pub hog_cpu: std::time::Duration,
+    /// The control thread's CPU and SCHED_FIFO priority.
+    pub control_thread: (Option<usize>, i32),
 }
 
 impl RunRecord {

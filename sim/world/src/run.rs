@@ -8,6 +8,11 @@
 //! with a paused clock: the program's control loop is then a task on that clock
 //! (`ControlLoop::VirtualTime`) and the whole run is in virtual time. On SocketCAN the clock
 //! runs in real time and the program's control loop is its real control thread.
+//!
+//! A scenario with a CPU hog (`host` / `cpu_hog`) runs in real time on the in-process bus,
+//! on the two runtimes of [`crate::host::HostSetup`] (the emulated hardware and the world
+//! away from the hog at SCHED_FIFO, the program beside it), with the program's real-time
+//! control thread: [`run_blocking`] sets that up.
 
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -103,6 +108,12 @@ pub enum RunError {
     /// The async runtime could not be made.
     #[error("cannot make the async runtime: {0}")]
     Runtime(#[source] std::io::Error),
+    /// The runtimes of a CPU hog run could not be made (SCHED_FIFO refused, no such CPU).
+    #[error(transparent)]
+    Host(#[from] crate::host::HostError),
+    /// The program's start-up or shutdown task on its own runtime panicked.
+    #[error("the robot program's task on its runtime failed: {0}")]
+    ProgramTask(String),
     /// The program's shutdown failed.
     #[error("the robot program's shutdown failed: {}", rollator_robot::error_chain(.0))]
     Shutdown(#[source] Box<RobotError>),
@@ -154,8 +165,9 @@ fn quick_stop_deceleration(devices: &Devices, side: Side) -> f64 {
     })
 }
 
-/// The program's platform for the devices' buses.
-fn platform(devices: &Devices, bus: &BusChoice) -> Platform {
+/// The program's platform for the devices' buses; `realtime`: its control loop is its
+/// real-time thread even on the in-process bus (a run with a CPU hog).
+fn platform(devices: &Devices, bus: &BusChoice, realtime: bool) -> Platform {
     let port = |b: &DeviceBus| match b {
         DeviceBus::Virtual(bus) => BusPort::Virtual(bus.clone()),
         DeviceBus::SocketCan(_) => BusPort::SocketCan,
@@ -165,18 +177,62 @@ fn platform(devices: &Devices, bus: &BusChoice) -> Platform {
         sensor_bus: port(devices.sensor_bus()),
         laser: LaserPort::Device,
         control_loop: match bus {
-            BusChoice::Virtual => ControlLoop::VirtualTime,
-            BusChoice::SocketCan { .. } => ControlLoop::Realtime,
+            BusChoice::Virtual if !realtime => ControlLoop::VirtualTime,
+            _ => ControlLoop::Realtime,
         },
     }
 }
 
-/// Runs `scenario` under `policy` on the full stack (see the module docs).
+/// Where a run with a CPU hog puts the program (see [`crate::host`]).
+#[derive(Debug, Clone)]
+struct HostContext {
+    /// The program's runtime.
+    program: tokio::runtime::Handle,
+    hog_cpus: Vec<usize>,
+    hardware_cpus: Vec<usize>,
+}
+
+/// Whether the scenario has a CPU hog (it then runs in real time, see the module docs).
+pub fn has_cpu_hog(scenario: &Scenario) -> bool {
+    scenario
+        .faults()
+        .iter()
+        .any(|f| matches!(f.kind, rollator_sim::FaultKind::CpuHog { .. }))
+}
+
+/// Runs `scenario` under `policy` on the full stack (see the module docs), every part on the
+/// calling runtime.
 pub async fn run(
     scenario: &Scenario,
     base: &BaseConfig,
     policy: PolicyChoice,
     options: &RunOptions,
+) -> Result<RunRecord, RunError> {
+    run_on(scenario, base, policy, options, None).await
+}
+
+/// Runs `future` on the program's runtime when there is one, else here.
+async fn on_program<F>(host: Option<&HostContext>, future: F) -> Result<F::Output, RunError>
+where
+    F: std::future::Future + Send + 'static,
+    F::Output: Send + 'static,
+{
+    match host {
+        Some(host) => host
+            .program
+            .spawn(future)
+            .await
+            .map_err(|e| RunError::ProgramTask(e.to_string())),
+        None => Ok(future.await),
+    }
+}
+
+async fn run_on(
+    scenario: &Scenario,
+    base: &BaseConfig,
+    policy: PolicyChoice,
+    options: &RunOptions,
+    host: Option<HostContext>,
 ) -> Result<RunRecord, RunError> {
     let wall = Instant::now();
     let cpu = process_cpu_time();
@@ -186,6 +242,14 @@ pub async fn run(
     let mut config = robot_config(base, scenario, policy, &options.bus, &link)?;
     if let Some(dir) = &options.recordings_dir {
         config.recorder.directory = dir.clone();
+    }
+    if let Some(host) = &host {
+        // The control thread as on the robot: SCHED_FIFO at its priority (refused, not run
+        // without, when not permitted), on the hog's CPU when the hog has one.
+        config.control_thread.allow_non_realtime = false;
+        if let [cpu] = host.hog_cpus[..] {
+            config.control_thread.cpu = Some(cpu);
+        }
     }
     let faults = scenario.faults();
     if options.bus != BusChoice::Virtual
@@ -200,10 +264,13 @@ pub async fn run(
         });
     }
     let mut injector = Injector::new(faults);
+    if let Some(host) = &host {
+        injector.hog_cpus = host.hog_cpus.clone();
+    }
     let mut device_options = options.devices.clone();
     device_options.seed = scenario.seed;
     device_options.laser_rate_hz = Some(laser_rate_hz(scenario));
-    device_options.settle_pty_writes = options.bus == BusChoice::Virtual;
+    device_options.settle_pty_writes = options.bus == BusChoice::Virtual && host.is_none();
 
     let world = World::new(WorldSetup::new(scenario, &config));
     let devices = Devices::start(&config, &device_options, world.laser_view())?;
@@ -232,9 +299,15 @@ pub async fn run(
     // The devices are powered before the program starts, as on the robot.
     tokio::time::sleep(Duration::from_millis(100)).await;
 
-    let robot = rollator_robot::start(config.clone(), platform(&devices, &options.bus))
-        .await
-        .map_err(|e| RunError::Startup(Box::new(e)))?;
+    let robot = on_program(
+        host.as_ref(),
+        rollator_robot::start(
+            config.clone(),
+            platform(&devices, &options.bus, host.is_some()),
+        ),
+    )
+    .await?
+    .map_err(|e| RunError::Startup(Box::new(e)))?;
     let mut records = robot.cycle_records();
     let recordings = robot.recorder().map(|r| r.status());
     let mut status = robot.status();
@@ -274,7 +347,7 @@ pub async fn run(
         if record.armed_at.is_none() && now >= gripped + arm_timeout {
             let doc = status.borrow().clone();
             if let Some(robot) = robot.take() {
-                robot_down(robot).await;
+                let _ = on_program(host.as_ref(), robot_down(robot)).await;
             }
             return Err(RunError::NotArmed {
                 waited: arm_timeout,
@@ -345,7 +418,7 @@ pub async fn run(
         tracing::warn!("the program's last cycle records did not arrive");
     }
     let shutdown = match robot.take() {
-        Some(robot) => robot.shutdown().await.map(Some),
+        Some(robot) => on_program(host.as_ref(), robot.shutdown()).await?.map(Some),
         None => Ok(None),
     };
     // A SIGTERM's shutdown: its report (it is bounded by the stop timeout and a few seconds).
@@ -407,6 +480,14 @@ pub async fn run(
             .collect(),
         faults: std::mem::take(&mut injector.injected),
         program_end,
+        host: host.map(|h| crate::report::HostRecord {
+            hog_cpus: h.hog_cpus,
+            hardware_cpus: h.hardware_cpus,
+            hog_spans: injector.hog_spans.clone(),
+            hog_error: injector.hog_error.clone(),
+            hog_cpu: injector.hog_cpu,
+            control_thread: (config.control_thread.cpu, config.control_thread.priority),
+        }),
         recordings: recordings
             .map(|r| r.borrow().written.clone())
             .unwrap_or_default(),
@@ -425,12 +506,44 @@ pub async fn run(
 /// [`run`] on a runtime of its own, made for `options.bus` (a current-thread runtime on a
 /// paused clock for the in-process bus, a two-thread real-time one for SocketCAN), blocking
 /// the calling thread until the run is over. Runs on separate threads are independent.
+///
+/// A scenario with a CPU hog runs in real time on the two runtimes of
+/// [`crate::host::HostSetup`]: the run itself, the emulated hardware and the world on the
+/// one away from the hog, the program on the other.
 pub fn run_blocking(
     scenario: &Scenario,
     base: &BaseConfig,
     policy: PolicyChoice,
     options: &RunOptions,
 ) -> Result<RunRecord, RunError> {
+    if has_cpu_hog(scenario) {
+        let cpu = scenario.faults().iter().find_map(|f| match f.kind {
+            rollator_sim::FaultKind::CpuHog { cpu, .. } => cpu,
+            _ => None,
+        });
+        let setup = crate::host::HostSetup::new(crate::host::hog_cpus(
+            cpu,
+            base.config.control_thread.cpu,
+        )?)?;
+        let context = HostContext {
+            program: setup.program.handle().clone(),
+            hog_cpus: setup.hog_cpus.clone(),
+            hardware_cpus: setup.hardware_cpus.clone(),
+        };
+        let (scenario, base, options) = (scenario.clone(), base.clone(), options.clone());
+        // The run's own loop (injection, the records) is on a worker of the hardware's
+        // runtime too, out of the hog's way: not on the calling thread.
+        let task = setup
+            .hardware
+            .spawn(async move { run_on(&scenario, &base, policy, &options, Some(context)).await });
+        let result = setup
+            .hardware
+            .block_on(task)
+            .map_err(|e| RunError::ProgramTask(format!("the run's task: {e}")))?;
+        setup.program.shutdown_timeout(Duration::from_secs(2));
+        setup.hardware.shutdown_timeout(Duration::from_secs(2));
+        return result;
+    }
     let runtime = match options.bus {
         BusChoice::Virtual => tokio::runtime::Builder::new_current_thread()
             .enable_all()

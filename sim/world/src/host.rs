@@ -1,0 +1,282 @@
+//! The host beside the program: a CPU hog (`host` / `cpu_hog` faults), and the two runtimes a
+//! run with one needs.
+//!
+//! A hog takes no virtual time, so a scenario with one runs in real time on the in-process
+//! bus: the program's control loop is its real-time thread (`ControlLoop::Realtime`, sending
+//! through `VirtualBus::sender`). On the robot the drives, the JR3 sensors, the laser and the
+//! physics are hardware that a hog on the PC cannot starve; here they are tasks, so they get a
+//! runtime of their own ([`HostSetup::hardware`]): its threads pinned away from the hog's CPUs
+//! (when there is a CPU left) and at SCHED_FIFO [`HARDWARE_PRIORITY`], below the control
+//! thread's, so neither the hog nor other processes on the machine starve them. The program's
+//! async side runs on a second runtime ([`HostSetup::program`]), SCHED_OTHER, on the hog's
+//! CPUs, competing with the hog as on the robot.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+/// SCHED_FIFO priority of the emulated hardware's and the world's threads: below the control
+/// thread's (`control_thread.priority`, 80 by default), above everything else.
+pub const HARDWARE_PRIORITY: i32 = 70;
+
+/// CPUs of this machine (as many as `sched_getaffinity` allows this process).
+pub fn cpu_count() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get())
+}
+
+/// Pins the calling thread to `cpus` (empty: leaves it).
+pub fn pin_current_thread(cpus: &[usize]) -> std::io::Result<()> {
+    if cpus.is_empty() {
+        return Ok(());
+    }
+    // SAFETY: a zeroed cpu_set_t is the empty set; CPU_SET writes inside it for indices below
+    // CPU_SETSIZE (checked); sched_setaffinity reads it.
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        for &cpu in cpus {
+            if cpu >= libc::CPU_SETSIZE as usize {
+                return Err(std::io::Error::from_raw_os_error(libc::EINVAL));
+            }
+            libc::CPU_SET(cpu, &mut set);
+        }
+        if libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) != 0 {
+            return Err(std::io::Error::last_os_error());
+        }
+    }
+    Ok(())
+}
+
+/// Puts the calling thread at SCHED_FIFO `priority`.
+pub fn set_current_thread_fifo(priority: i32) -> std::io::Result<()> {
+    let param = libc::sched_param {
+        sched_priority: priority,
+    };
+    // SAFETY: pthread_self is the calling thread; param outlives the call.
+    let rc = unsafe { libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_FIFO, &param) };
+    if rc != 0 {
+        return Err(std::io::Error::from_raw_os_error(rc));
+    }
+    Ok(())
+}
+
+/// Puts the calling thread at SCHED_OTHER (a thread inherits its creator's policy: one
+/// made by a SCHED_FIFO thread would be real-time too).
+pub fn set_current_thread_other() -> std::io::Result<()> {
+    let param = libc::sched_param { sched_priority: 0 };
+    // SAFETY: pthread_self is the calling thread; param outlives the call.
+    let rc =
+        unsafe { libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_OTHER, &param) };
+    if rc != 0 {
+        return Err(std::io::Error::from_raw_os_error(rc));
+    }
+    Ok(())
+}
+
+/// Why the runtimes of a hog run could not be made.
+#[derive(Debug, thiserror::Error)]
+pub enum HostError {
+    /// The hog's CPU is not one of this machine's.
+    #[error("the CPU hog's cpu {cpu} is not a CPU of this machine (it has {count}: 0..{count})")]
+    NoSuchCpu {
+        /// The CPU asked for.
+        cpu: usize,
+        /// CPUs here.
+        count: usize,
+    },
+    /// SCHED_FIFO is not permitted: without it the hog (and any other process) starves the
+    /// emulated hardware, which on the robot it cannot, and the row would judge the simulator.
+    #[error(
+        "a CPU hog run needs SCHED_FIFO (priority {priority}) for the emulated devices and the world, and for the program's control thread: {source} (run as root, or grant CAP_SYS_NICE / an RLIMIT_RTPRIO of at least the control thread's priority)"
+    )]
+    NoRealtime {
+        /// The priority tried.
+        priority: i32,
+        /// The error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// A runtime could not be built.
+    #[error("cannot make the {which} runtime: {source}")]
+    Runtime {
+        /// Which one.
+        which: &'static str,
+        /// The error.
+        #[source]
+        source: std::io::Error,
+    },
+}
+
+/// Where the hog and the program go: the hog's CPUs (empty: every CPU).
+pub fn hog_cpus(cpu: Option<usize>, control_cpu: Option<usize>) -> Result<Vec<usize>, HostError> {
+    let count = cpu_count();
+    match cpu.or(control_cpu) {
+        Some(cpu) if cpu >= count => Err(HostError::NoSuchCpu { cpu, count }),
+        Some(cpu) => Ok(vec![cpu]),
+        None => Ok(Vec::new()),
+    }
+}
+
+/// The two runtimes of a run with a CPU hog (see the module docs).
+#[derive(Debug)]
+pub struct HostSetup {
+    /// The emulated devices, the world and the run's own loop: SCHED_FIFO
+    /// [`HARDWARE_PRIORITY`], on the CPUs the hog leaves free (every CPU if it leaves none).
+    pub hardware: tokio::runtime::Runtime,
+    /// The program's tasks: SCHED_OTHER, on the hog's CPUs.
+    pub program: tokio::runtime::Runtime,
+    /// The hog's (and the program's) CPUs; empty: every CPU.
+    pub hog_cpus: Vec<usize>,
+    /// The CPUs of [`HostSetup::hardware`]; empty: every CPU.
+    pub hardware_cpus: Vec<usize>,
+}
+
+impl HostSetup {
+    /// Makes both runtimes, after checking that SCHED_FIFO is permitted (it is refused with
+    /// [`HostError::NoRealtime`], never silently run without).
+    pub fn new(hog_cpus: Vec<usize>) -> Result<HostSetup, HostError> {
+        // A trial on a thread of its own: the caller's scheduling stays as it is.
+        std::thread::spawn(|| set_current_thread_fifo(HARDWARE_PRIORITY))
+            .join()
+            .unwrap_or_else(|_| Err(std::io::Error::other("the trial thread panicked")))
+            .map_err(|source| HostError::NoRealtime {
+                priority: HARDWARE_PRIORITY,
+                source,
+            })?;
+        let hardware_cpus: Vec<usize> = if hog_cpus.is_empty() {
+            Vec::new()
+        } else {
+            (0..cpu_count()).filter(|c| !hog_cpus.contains(c)).collect()
+        };
+        let pinned = hardware_cpus.clone();
+        let hardware = tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(2)
+            .thread_name("sim-hardware")
+            .on_thread_start(move || {
+                // Checked above; a thread that still cannot is logged, and the row's figures
+                // (stale feedback) would show it.
+                if let Err(error) = pin_current_thread(&pinned)
+                    .and_then(|()| set_current_thread_fifo(HARDWARE_PRIORITY))
+                {
+                    tracing::warn!(%error, "the emulated hardware's thread is not pinned and real-time");
+                }
+            })
+            .enable_all()
+            .build()
+            .map_err(|source| HostError::Runtime {
+                which: "emulated hardware's",
+                source,
+            })?;
+        let on_hog = hog_cpus.clone();
+        let program = tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(2)
+            .thread_name("sim-program")
+            .on_thread_start(move || {
+                if let Err(error) =
+                    pin_current_thread(&on_hog).and_then(|()| set_current_thread_other())
+                {
+                    tracing::warn!(%error, "the program's thread is not pinned to the hog's CPU");
+                }
+            })
+            .enable_all()
+            .build()
+            .map_err(|source| HostError::Runtime {
+                which: "program's",
+                source,
+            })?;
+        Ok(HostSetup {
+            hardware,
+            program,
+            hog_cpus,
+            hardware_cpus,
+        })
+    }
+}
+
+/// A running CPU hog: busy threads until their time is up or it is dropped.
+#[derive(Debug)]
+pub(crate) struct Hog {
+    stop: Arc<AtomicBool>,
+    /// Each thread's CPU time when it ended.
+    threads: Vec<JoinHandle<std::io::Result<Duration>>>,
+    /// When it started and when it is to end.
+    pub(crate) span: (Instant, Instant),
+}
+
+impl Hog {
+    /// Starts `threads` busy threads on `cpus` (empty: any CPU), SCHED_FIFO at
+    /// `fifo_priority` or SCHED_OTHER, spinning for `duration`.
+    pub(crate) fn start(
+        threads: usize,
+        cpus: &[usize],
+        fifo_priority: Option<i32>,
+        duration: Duration,
+    ) -> Hog {
+        let stop = Arc::new(AtomicBool::new(false));
+        let start = Instant::now();
+        let until = start + duration;
+        let threads = (0..threads)
+            .map(|i| {
+                let stop = Arc::clone(&stop);
+                let cpus = cpus.to_vec();
+                std::thread::Builder::new()
+                    .name(format!("cpu-hog-{i}"))
+                    .spawn(move || {
+                        pin_current_thread(&cpus)?;
+                        match fifo_priority {
+                            Some(priority) => set_current_thread_fifo(priority)?,
+                            None => set_current_thread_other()?,
+                        }
+                        // Busy: no sleep, no yield; the clock read every few thousand spins.
+                        let mut x = 0u64;
+                        while !stop.load(Ordering::Relaxed) && Instant::now() < until {
+                            for _ in 0..4096 {
+                                x = std::hint::black_box(x.wrapping_mul(6364136223846793005) + 1);
+                            }
+                        }
+                        Ok(thread_cpu_time())
+                    })
+                    .expect("spawning a CPU hog thread")
+            })
+            .collect();
+        Hog {
+            stop,
+            threads,
+            span: (start, until),
+        }
+    }
+
+    /// Stops the threads and waits for them: the CPU time they spent together, or the first
+    /// thread's error (pinning, priority).
+    pub(crate) fn stop(&mut self) -> std::io::Result<Duration> {
+        self.stop.store(true, Ordering::Relaxed);
+        let mut result = Ok(Duration::ZERO);
+        for thread in self.threads.drain(..) {
+            let r = thread
+                .join()
+                .unwrap_or_else(|_| Err(std::io::Error::other("a CPU hog thread panicked")));
+            result = match (result, r) {
+                (Ok(total), Ok(t)) => Ok(total + t),
+                (Err(e), _) | (_, Err(e)) => Err(e),
+            };
+        }
+        result
+    }
+}
+
+/// CPU time of the calling thread.
+fn thread_cpu_time() -> Duration {
+    let mut t = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: clock_gettime writes one timespec into t.
+    unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut t) };
+    Duration::new(t.tv_sec as u64, t.tv_nsec as u32)
+}
+
+impl Drop for Hog {
+    fn drop(&mut self) {
+        let _ = self.stop();
+    }
+}
