@@ -20,6 +20,12 @@ use std::time::{Duration, Instant};
 /// thread's (`control_thread.priority`, 80 by default), above everything else.
 pub const HARDWARE_PRIORITY: i32 = 70;
 
+/// Niceness of the program's threads and of a SCHED_OTHER hog's: both alike, so the hog and
+/// the program's async side share their CPU as two normal-priority programs on the robot do,
+/// while whatever else runs on this machine (a build, other tests), which the robot does not
+/// have, weighs a tenth of them (nice 0 against -10) and cannot starve the program on its own.
+pub const PROGRAM_NICE: i32 = -10;
+
 /// CPUs of this machine (as many as `sched_getaffinity` allows this process).
 pub fn cpu_count() -> usize {
     std::thread::available_parallelism().map_or(1, |n| n.get())
@@ -69,6 +75,19 @@ pub fn set_current_thread_other() -> std::io::Result<()> {
         unsafe { libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_OTHER, &param) };
     if rc != 0 {
         return Err(std::io::Error::from_raw_os_error(rc));
+    }
+    Ok(())
+}
+
+/// Sets the calling thread's niceness (Linux: per thread).
+pub fn set_current_thread_nice(nice: i32) -> std::io::Result<()> {
+    // SAFETY: gettid has no preconditions; setpriority on this thread's id.
+    let rc = unsafe {
+        let tid = libc::gettid();
+        libc::setpriority(libc::PRIO_PROCESS, tid as libc::id_t, nice)
+    };
+    if rc != 0 {
+        return Err(std::io::Error::last_os_error());
     }
     Ok(())
 }
@@ -172,8 +191,9 @@ impl HostSetup {
             .worker_threads(2)
             .thread_name("sim-program")
             .on_thread_start(move || {
-                if let Err(error) =
-                    pin_current_thread(&on_hog).and_then(|()| set_current_thread_other())
+                if let Err(error) = pin_current_thread(&on_hog)
+                    .and_then(|()| set_current_thread_other())
+                    .and_then(|()| set_current_thread_nice(PROGRAM_NICE))
                 {
                     tracing::warn!(%error, "the program's thread is not pinned to the hog's CPU");
                 }
@@ -225,7 +245,10 @@ impl Hog {
                         pin_current_thread(&cpus)?;
                         match fifo_priority {
                             Some(priority) => set_current_thread_fifo(priority)?,
-                            None => set_current_thread_other()?,
+                            None => {
+                                set_current_thread_other()?;
+                                set_current_thread_nice(PROGRAM_NICE)?;
+                            }
                         }
                         // Busy: no sleep, no yield; the clock read every few thousand spins.
                         let mut x = 0u64;

@@ -85,9 +85,12 @@ pub enum RunError {
     Startup(#[source] Box<StartupError>),
     /// The robot was not armed in time by the user's grip.
     #[error(
-        "the robot was not armed within {waited:?} of the user gripping the handles (safety state {state}; ready: {readiness})"
+        "the robot was not armed within {waited:?} of the user gripping the handles (safety state {state}{}; ready: {readiness})",
+        fault.as_ref().map_or(String::new(), |f| format!(": {f}"))
     )]
     NotArmed {
+        /// The fault that kept it from arming, if one did.
+        fault: Option<String>,
         /// How long the user held on.
         waited: Duration,
         /// The safety state then.
@@ -350,6 +353,7 @@ async fn run_on(
                 let _ = on_program(host.as_ref(), robot_down(robot)).await;
             }
             return Err(RunError::NotArmed {
+                fault: fault_text(&doc),
                 waited: arm_timeout,
                 state: doc.safety.state,
                 readiness: format!("{:?}", doc.safety.readiness),
