@@ -1,5 +1,6 @@
 //! `rollator faults [DIR]`: every fault scenario of `DIR` (default `sim/scenarios/faults`) on
-//! the full stack (the in-process bus, virtual time), one after the other in this process;
+//! the full stack (the in-process bus, virtual time; a CPU hog's scenario in real time, with
+//! SCHED_FIFO: run as root), one after the other in this process;
 //! the fault matrix (detection, reaction, standstill, deceleration, band violation, flight
 //! recording, each against its bound) printed as Markdown and written to `OUT/faults.md`.
 //! Exits 1 when a row breaks a bound.

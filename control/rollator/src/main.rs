@@ -90,9 +90,10 @@ summary.json and <name>-figure.png/.svg (layout of the paper's Fig. 4) into --ou
     #[cfg(feature = "sim")]
     Sim(sim::SimArgs),
     /// Run every fault scenario of a directory (default sim/scenarios/faults) on the full
-    /// stack, in virtual time, and print the fault matrix: detection time, reaction, time to
-    /// standstill, largest deceleration, peak band violation and the flight recording, each
-    /// against its bound (exit 1 if one is broken); written to OUT/faults.md.
+    /// stack, in virtual time (a CPU hog's in real time, needing SCHED_FIFO), and print the
+    /// fault matrix: detection time, reaction, time to standstill, largest deceleration, peak
+    /// band violation and the flight recording, each against its bound (exit 1 if one is
+    /// broken); written to OUT/faults.md.
     #[cfg(feature = "sim")]
     Faults(faults::FaultsArgs),
     /// Replay a flight recording (a directory under recorder.directory): the controller stepped

@@ -243,5 +243,5 @@ fn every_fault_scenario_loads_with_one_fault() {
         assert_eq!(scenario.faults().len(), 1, "{}", path.display());
         count += 1;
     }
-    assert_eq!(count, 23);
+    assert_eq!(count, 24);
 }
