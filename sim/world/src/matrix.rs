@@ -122,12 +122,17 @@ pub struct FaultRow {
 /// The control thread's cycles in a span of a run.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CycleFigures {
-    /// Cycles that started in the span.
+    /// Cycles scheduled in the span.
     pub cycles: usize,
-    /// Of those, missed deadlines (overruns).
+    /// Missed deadlines: the cycles that overran (the runtime's count).
     pub missed: usize,
-    /// The most missed deadlines in a row.
+    /// The most missed deadlines in a row (what `safety.max_consecutive_overruns` bounds).
     pub missed_in_a_row: usize,
+    /// Periods with no cycle due at all: a thread held off its CPU for longer than a period
+    /// skips them to catch up (the runtime's `skipped_periods`).
+    pub skipped: usize,
+    /// The longest time between two due cycles (or a span's edge and its nearest cycle).
+    pub longest_gap: Duration,
     /// Wake-up lateness, median and largest.
     pub lateness_median: Duration,
     /// Largest wake-up lateness.
@@ -136,22 +141,46 @@ pub struct CycleFigures {
 
 impl CycleFigures {
     fn of(record: &RunRecord, from: Instant, to: Instant) -> CycleFigures {
+        // By the time a cycle was due, not when it started: a cycle held off past the span's
+        // end belongs to it.
+        let scheduled = |c: &crate::CycleObservation| c.start - c.lateness;
         let cycles: Vec<&crate::CycleObservation> = record
             .cycles
             .iter()
-            .filter(|c| c.start >= from && c.start < to)
+            .filter(|c| scheduled(c) >= from && scheduled(c) < to)
             .collect();
         let mut lateness: Vec<Duration> = cycles.iter().map(|c| c.lateness).collect();
         lateness.sort();
-        let (mut run, mut missed_in_a_row) = (0, 0);
+        let period = record.period.as_secs_f64().max(1e-6);
+        let periods =
+            |a: Instant, b: Instant| b.saturating_duration_since(a).as_secs_f64() / period;
+        // Periods with no cycle due: between two due times, and from the span's start to the
+        // first (the span starts at no particular phase of the cycle).
+        let (mut run, mut missed_in_a_row, mut skipped) = (0, 0, 0);
+        let mut longest_gap = Duration::ZERO;
+        let mut previous: Option<Instant> = None;
         for c in &cycles {
+            let at = scheduled(c);
+            skipped += match previous {
+                Some(p) => (periods(p, at).round() as usize).max(1) - 1,
+                None => periods(from, at).floor() as usize,
+            };
+            longest_gap = longest_gap.max(at.saturating_duration_since(previous.unwrap_or(from)));
+            previous = Some(at);
             run = if c.overrun { run + 1 } else { 0 };
             missed_in_a_row = missed_in_a_row.max(run);
         }
+        // From the last due time to the span's end (none at all: the whole span).
+        let last = previous.unwrap_or(from);
+        skipped += periods(last, to).floor() as usize;
+        longest_gap = longest_gap.max(to.saturating_duration_since(last));
+        let missed = cycles.iter().filter(|c| c.overrun).count();
         CycleFigures {
             cycles: cycles.len(),
-            missed: cycles.iter().filter(|c| c.overrun).count(),
+            missed,
             missed_in_a_row,
+            skipped,
+            longest_gap,
             lateness_median: lateness
                 .get(lateness.len() / 2)
                 .copied()
@@ -162,10 +191,12 @@ impl CycleFigures {
 
     fn text(&self) -> String {
         format!(
-            "{} cycles, {} missed deadlines ({} in a row at most), lateness median {} µs, max {:.2} ms",
+            "{} cycles, {} missed deadlines ({} in a row at most), {} periods skipped (longest gap {:.1} ms), lateness median {} µs, max {:.2} ms",
             self.cycles,
             self.missed,
             self.missed_in_a_row,
+            self.skipped,
+            self.longest_gap.as_secs_f64() * 1e3,
             self.lateness_median.as_micros(),
             self.lateness_max.as_secs_f64() * 1e3
         )
@@ -194,6 +225,9 @@ pub struct HostFigures {
     pub control_thread: (Option<usize>, i32),
     /// A hog thread that could not be pinned or prioritised.
     pub hog_error: Option<String>,
+    /// Both drives still in *Operation enabled* at the scenario's end (not stopped by their
+    /// own watchdog behind a program that did not notice).
+    pub drives_enabled_at_end: bool,
 }
 
 impl HostFigures {
@@ -211,11 +245,20 @@ impl HostFigures {
             hardware_cpus: host.hardware_cpus.clone(),
             control_thread: host.control_thread,
             hog_error: host.hog_error.clone(),
+            drives_enabled_at_end: record
+                .drive_states
+                .iter()
+                .all(|s| *s == rollator_drive_emulator::DriveState::OperationEnabled),
         })
     }
 
-    fn problems(&self) -> Vec<String> {
+    fn problems(&self, stopped: bool) -> Vec<String> {
         let mut problems = Vec::new();
+        if !stopped && !self.drives_enabled_at_end {
+            problems.push(
+                "the program reported no stop, but a drive was not enabled at the end".to_string(),
+            );
+        }
         if let Some(e) = &self.hog_error {
             problems.push(e.clone());
         }
@@ -642,7 +685,7 @@ impl FaultRow {
     pub fn problems(&self) -> Vec<String> {
         let mut problems = Vec::new();
         if let Some(host) = &self.host {
-            problems.extend(host.problems());
+            problems.extend(host.problems(self.detection.is_some()));
             if self.detection.is_none() {
                 // No stop needed: the robot stayed armed; the band and the deceleration are
                 // still held below.
