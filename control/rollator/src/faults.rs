@@ -3,7 +3,8 @@
 //! SCHED_FIFO: run as root), one after the other in this process;
 //! the fault matrix (detection, reaction, standstill, deceleration, band violation, flight
 //! recording, each against its bound) printed as Markdown and written to `OUT/faults.md`.
-//! Exits 1 when a row breaks a bound.
+//! Exits 1 when a row breaks a bound or a scenario cannot run (named under "Not run:", the
+//! other rows kept).
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -54,9 +55,20 @@ fn faults(args: FaultsArgs) -> Result<bool, Box<dyn std::error::Error>> {
     }
     let details = args.details;
     let mut rows: Vec<FaultRow> = Vec::new();
+    // A scenario that cannot run (the CPU hog's without SCHED_FIFO, say) is named and the
+    // others go on: the rows measured are printed and written, and the exit status fails.
+    let mut not_run: Vec<String> = Vec::new();
     for (i, file) in files.iter().enumerate() {
         eprintln!("[{}/{}] {}", i + 1, files.len(), file.display());
-        let (row, record) = matrix::run_scenario(file, &out)?;
+        let (row, record) = match matrix::run_scenario(file, &out) {
+            Ok(run) => run,
+            Err(e) => {
+                let line = crate::sim::chain(&e);
+                eprintln!("  not run: {line}");
+                not_run.push(line);
+                continue;
+            }
+        };
         if details {
             print_details(&record);
         }
@@ -65,12 +77,21 @@ fn faults(args: FaultsArgs) -> Result<bool, Box<dyn std::error::Error>> {
         }
         rows.push(row);
     }
-    let table = matrix::markdown(&rows);
+    let mut table = matrix::markdown(&rows);
+    if !not_run.is_empty() {
+        table.push_str("\nNot run:\n\n");
+        for line in &not_run {
+            table.push_str(&format!("* {line}\n"));
+        }
+    }
     println!("{table}");
     let path = out.join("faults.md");
     std::fs::write(&path, &table).map_err(|e| format!("writing {}: {e}", path.display()))?;
     eprintln!("wrote {}", path.display());
-    Ok(rows.iter().all(|r| r.problems().is_empty()))
+    if !not_run.is_empty() {
+        eprintln!("{} of {} scenarios not run", not_run.len(), files.len());
+    }
+    Ok(not_run.is_empty() && rows.iter().all(|r| r.problems().is_empty()))
 }
 
 fn print_details(record: &rollator_world::RunRecord) {

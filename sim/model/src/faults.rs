@@ -560,7 +560,7 @@ impl FaultKind {
                 let threads = threads.map_or("one per core".to_string(), |n| n.to_string());
                 let policy =
                     fifo_priority.map_or("SCHED_OTHER".to_string(), |p| format!("SCHED_FIFO {p}"));
-                format!("CPU hog ({threads} busy {policy} threads, {duration_s} s)")
+                format!("CPU hog (busy {policy} threads: {threads}; {duration_s} s)")
             }
         }
     }
