@@ -456,6 +456,18 @@ mod tests {
         assert_eq!(s.fault_code(), None);
     }
 
+    /// The wheel's speed at every servo step for `seconds` (counts/s), and the step (s).
+    fn speeds_over(s: &mut Servo, settings: &ServoSettings, seconds: f64) -> (Vec<f64>, f64) {
+        let step = s.motor().params().step;
+        let speeds = (0..(seconds / step) as usize)
+            .map(|_| {
+                s.step(settings);
+                s.motor().speed_counts_per_second() as f64
+            })
+            .collect();
+        (speeds, step)
+    }
+
     /// The largest drop of the wheel's speed over any 20 ms window, counts/s^2.
     fn largest_deceleration(speeds: &[f64], step: f64) -> f64 {
         let window = (0.02 / step).round() as usize;
@@ -478,13 +490,7 @@ mod tests {
         run(&mut s, &settings, 0.5);
         s.set_controlword(0x0002, &settings);
         assert_eq!(s.state(), DriveState::QuickStopActive);
-        let step = s.motor().params().step;
-        let speeds: Vec<f64> = (0..(0.6 / step) as usize)
-            .map(|_| {
-                s.step(&settings);
-                s.motor().speed_counts_per_second() as f64
-            })
-            .collect();
+        let (speeds, step) = speeds_over(&mut s, &settings, 0.6);
         let largest = largest_deceleration(&speeds, step);
         // Without the feed-forward the PI loop lags the ramp's start and then catches up:
         // 3.4e5 counts/s^2 and more against the ramp's 3e5.
@@ -513,13 +519,7 @@ mod tests {
             run(&mut s, &settings, 0.001);
         }
         s.set_controlword(0x0002, &settings);
-        let step = s.motor().params().step;
-        let speeds: Vec<f64> = (0..(0.5 / step) as usize)
-            .map(|_| {
-                s.step(&settings);
-                s.motor().speed_counts_per_second() as f64
-            })
-            .collect();
+        let (speeds, step) = speeds_over(&mut s, &settings, 0.5);
         let largest = largest_deceleration(&speeds, step);
         // The velocity integrator still holds the current that was accelerating the wheel and
         // gives it back during the ramp: within 2.5 % of the ramp (1.8 % here; a steady wheel
@@ -577,13 +577,7 @@ mod tests {
         run(&mut s, &settings, 0.5);
         // A reboot: the power stage off at once, no ramp.
         s.reset();
-        let step = s.motor().params().step;
-        let speeds: Vec<f64> = (0..(0.5 / step) as usize)
-            .map(|_| {
-                s.step(&settings);
-                s.motor().speed_counts_per_second() as f64
-            })
-            .collect();
+        let (speeds, step) = speeds_over(&mut s, &settings, 0.5);
         let to_rim = 1.0 / MotorParams::default().counts_per_second_for_wheel_speed(1.0);
         let largest = largest_deceleration(&speeds, step) * to_rim;
         assert!(*speeds.last().unwrap() == 0.0, "stopped by the brake");
