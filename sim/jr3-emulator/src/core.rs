@@ -478,6 +478,14 @@ mod tests {
         NodeId::new(1).unwrap()
     }
 
+    /// A core with `config` that booted at once (no boot time) at `t0`.
+    fn booted(mut config: EmulatorConfig, t0: Instant) -> Jr3EmulatorCore {
+        config.boot_time = Duration::ZERO;
+        let mut core = Jr3EmulatorCore::new(config, t0);
+        core.handle_timeout(t0);
+        core
+    }
+
     fn replies(core: &mut Jr3EmulatorCore) -> Vec<Reply> {
         std::iter::from_fn(|| core.poll_transmit())
             .map(|f| decode_reply(&f).unwrap().1)
@@ -505,9 +513,7 @@ mod tests {
         let t0 = ManualClock::new().now();
         let mut config = EmulatorConfig::new(node());
         config.noise_std = Wrench::default();
-        config.boot_time = Duration::ZERO;
-        let mut core = Jr3EmulatorCore::new(config, t0);
-        core.handle_timeout(t0);
+        let mut core = booted(config, t0);
         core.handle_input(
             &Command::StartSync {
                 cutoff: Cutoff::NONE,
@@ -536,10 +542,7 @@ mod tests {
         // before a SYNC stamped earlier on the wire reaches the core: the pair must still
         // count the samples up to the SYNC, or the host sees a step of 0 and then a gap.
         let t0 = ManualClock::new().now();
-        let mut config = EmulatorConfig::new(node());
-        config.boot_time = Duration::ZERO;
-        let mut core = Jr3EmulatorCore::new(config, t0);
-        core.handle_timeout(t0);
+        let mut core = booted(EmulatorConfig::new(node()), t0);
         core.handle_input(
             &Command::StartSync {
                 cutoff: Cutoff::NONE,
@@ -571,10 +574,7 @@ mod tests {
         // Why JR3 node ids must differ from every CANopen node id on the bus: the firmware
         // dispatches on `id & 0x780`, so drive 1's TPDO1 (0x181) is a START_SYNC for JR3 node 1.
         let t0 = ManualClock::new().now();
-        let mut config = EmulatorConfig::new(node());
-        config.boot_time = Duration::ZERO;
-        let mut core = Jr3EmulatorCore::new(config, t0);
-        core.handle_timeout(t0);
+        let mut core = booted(EmulatorConfig::new(node()), t0);
         core.handle_input(
             &CanFrame::data_std(0x181, &[0x37, 0x02, 0, 0, 0, 0, 0, 0]),
             t0,

@@ -150,6 +150,21 @@ pub struct HostSetup {
     pub hardware_cpus: Vec<usize>,
 }
 
+/// A two-worker runtime whose threads run `on_thread_start` first (pinning, scheduling).
+fn two_thread_runtime(
+    thread_name: &str,
+    which: &'static str,
+    on_thread_start: impl Fn() + Send + Sync + 'static,
+) -> Result<tokio::runtime::Runtime, HostError> {
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .thread_name(thread_name)
+        .on_thread_start(on_thread_start)
+        .enable_all()
+        .build()
+        .map_err(|source| HostError::Runtime { which, source })
+}
+
 impl HostSetup {
     /// Makes both runtimes, after checking that SCHED_FIFO is permitted (it is refused with
     /// [`HostError::NoRealtime`], never silently run without).
@@ -168,42 +183,24 @@ impl HostSetup {
             (0..cpu_count()).filter(|c| !hog_cpus.contains(c)).collect()
         };
         let pinned = hardware_cpus.clone();
-        let hardware = tokio::runtime::Builder::new_multi_thread()
-            .worker_threads(2)
-            .thread_name("sim-hardware")
-            .on_thread_start(move || {
-                // Checked above; a thread that still cannot is logged, and the row's figures
-                // (stale feedback) would show it.
-                if let Err(error) = pin_current_thread(&pinned)
-                    .and_then(|()| set_current_thread_fifo(HARDWARE_PRIORITY))
-                {
-                    tracing::warn!(%error, "the emulated hardware's thread is not pinned and real-time");
-                }
-            })
-            .enable_all()
-            .build()
-            .map_err(|source| HostError::Runtime {
-                which: "emulated hardware's",
-                source,
-            })?;
+        let hardware = two_thread_runtime("sim-hardware", "emulated hardware's", move || {
+            // Checked above; a thread that still cannot is logged, and the row's figures
+            // (stale feedback) would show it.
+            if let Err(error) = pin_current_thread(&pinned)
+                .and_then(|()| set_current_thread_fifo(HARDWARE_PRIORITY))
+            {
+                tracing::warn!(%error, "the emulated hardware's thread is not pinned and real-time");
+            }
+        })?;
         let on_hog = hog_cpus.clone();
-        let program = tokio::runtime::Builder::new_multi_thread()
-            .worker_threads(2)
-            .thread_name("sim-program")
-            .on_thread_start(move || {
-                if let Err(error) = pin_current_thread(&on_hog)
-                    .and_then(|()| set_current_thread_other())
-                    .and_then(|()| set_current_thread_nice(PROGRAM_NICE))
-                {
-                    tracing::warn!(%error, "the program's thread is not pinned to the hog's CPU");
-                }
-            })
-            .enable_all()
-            .build()
-            .map_err(|source| HostError::Runtime {
-                which: "program's",
-                source,
-            })?;
+        let program = two_thread_runtime("sim-program", "program's", move || {
+            if let Err(error) = pin_current_thread(&on_hog)
+                .and_then(|()| set_current_thread_other())
+                .and_then(|()| set_current_thread_nice(PROGRAM_NICE))
+            {
+                tracing::warn!(%error, "the program's thread is not pinned to the hog's CPU");
+            }
+        })?;
         Ok(HostSetup {
             hardware,
             program,
