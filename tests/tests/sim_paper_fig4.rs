@@ -58,9 +58,12 @@ fn the_full_stack_holds_the_band_like_the_model_and_stops_the_runaway_nominal_ro
     );
     let end = nominal.record.timeline.last().unwrap();
     assert!(end.v_mps.abs() < 0.01, "stopped: {end:?}");
-    // The stop from at most 0.5 m/s at 1 m/s^2 takes at most 0.125 m past the region's edge.
+    // The stop from at most 0.5 m/s takes at most 0.147 m past the region's edge: the paced
+    // controlled stop never decelerates harder than 1 m/s^2 and, holding its ramp while the
+    // wheels catch up, averages about 0.85 m/s^2 (as in tests/sim_forward_fall.rs); measured
+    // 1.56-1.58 m in all.
     assert!(
-        nominal.full.max_distance_m < 1.4 + 0.125 + 0.05,
+        nominal.full.max_distance_m < 1.4 + 0.5_f64.powi(2) / (2.0 * 0.85) + 0.05,
         "{:?}",
         nominal.full
     );
