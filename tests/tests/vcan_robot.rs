@@ -456,23 +456,24 @@ fn the_vm_scenario_is_valid() {
     assert_eq!(scenario.controller.control_period, 0.01);
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-#[ignore = "needs SocketCAN vcan: run by tests/vcan/run"]
-async fn rollator_sim_on_vcan_runs_a_scenario_through_real_sockets() {
+/// Runs `rollator sim` on two fresh vcan interfaces (prefix `prefix`) with `scenario` (file
+/// `name`.toml) under the modified policy; returns its standard output and `full-stack.json`'s
+/// one run, after checking that it exited 0 and says where it ran.
+async fn rollator_sim_on_vcan(prefix: &str, name: &str, scenario: &str) -> serde_json::Value {
     let _turn = ONE_PROGRAM_AT_A_TIME.lock().await;
-    let drives = VcanInterface::create("sid").unwrap_or_else(|e| panic!("{e}"));
-    let sensors = VcanInterface::create("sis").unwrap_or_else(|e| panic!("{e}"));
-    let dir = std::env::temp_dir().join(format!("rollator-vcan-sim-{}", std::process::id()));
+    let drives = VcanInterface::create(&format!("{prefix}d")).unwrap_or_else(|e| panic!("{e}"));
+    let sensors = VcanInterface::create(&format!("{prefix}s")).unwrap_or_else(|e| panic!("{e}"));
+    let dir = std::env::temp_dir().join(format!("rollator-vcan-{name}-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
-    let scenario = dir.join("vm-push.toml");
-    std::fs::write(&scenario, VM_SCENARIO).unwrap();
+    let scenario_path = dir.join(format!("{name}.toml"));
+    std::fs::write(&scenario_path, scenario).unwrap();
     let config = dir.join("vm-robot.toml");
     std::fs::write(&config, slowed(RobotConfig::example()).to_toml()).unwrap();
     let out = dir.join("out");
 
     let output = tokio::task::spawn_blocking({
         let (drives, sensors) = (drives.name().to_string(), sensors.name().to_string());
-        let (scenario, config, out) = (scenario.clone(), config.clone(), out.clone());
+        let (scenario, config, out) = (scenario_path.clone(), config.clone(), out.clone());
         move || {
             Command::new(rollator_binary())
                 .arg("sim")
@@ -507,26 +508,73 @@ async fn rollator_sim_on_vcan_runs_a_scenario_through_real_sockets() {
         stdout.contains(&format!("full stack on SocketCAN {}", drives.name())),
         "the table says where it ran: {stdout}"
     );
-    // The run's full-stack report: armed by the user's grip, cycles at the 10 ms period, the
-    // robot never stopped by a fault.
+    assert!(out.join(format!("{name}-modified.csv")).exists());
     let report: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("full-stack.json")).unwrap())
             .unwrap();
-    let run = &report[0];
+    let _ = std::fs::remove_dir_all(&dir);
+    let mut run = report[0].clone();
+    run["stderr"] = serde_json::Value::String(stderr.into_owned());
+    run
+}
+
+/// The safety states a full-stack run went through, with their times and latched faults.
+fn safety_marks(run: &serde_json::Value) -> Vec<(f64, String, Option<String>)> {
+    run["safety"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|m| {
+            (
+                m["t_s"].as_f64().unwrap(),
+                m["state"].as_str().unwrap().to_string(),
+                m["fault"].as_str().map(str::to_string),
+            )
+        })
+        .collect()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[ignore = "needs SocketCAN vcan: run by tests/vcan/run"]
+async fn rollator_sim_on_vcan_runs_a_scenario_through_real_sockets() {
+    let run = rollator_sim_on_vcan("si", "vm-push", VM_SCENARIO).await;
+    // The run's full-stack report: armed by the user's grip, cycles at the 10 ms period, the
+    // robot never stopped by a fault.
     assert_eq!(run["policy"], "modified", "{run}");
     assert!(
         run["armed_after_s"].as_f64().is_some(),
         "never armed: {run}"
     );
     assert!(run["cycles"].as_u64().unwrap() >= 300, "{run}");
-    let states: Vec<&str> = run["safety"]
-        .as_array()
-        .unwrap()
+    let states: Vec<String> = safety_marks(&run).into_iter().map(|m| m.1).collect();
+    assert!(states.iter().any(|s| s == "armed"), "{states:?}");
+    assert!(
+        !states.iter().any(|s| s == "fault"),
+        "{states:?}\n{}",
+        run["stderr"]
+    );
+}
+
+/// A scenario's bus faults on vcan: an error frame sent by the run's own raw socket reaches the
+/// program through the kernel, as a CAN controller driver's report would.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[ignore = "needs SocketCAN vcan: run by tests/vcan/run"]
+async fn rollator_sim_on_vcan_stops_the_robot_on_a_bus_off_error_frame() {
+    let scenario = format!(
+        "{}\n[[fault]]\ntime_s = 2.0\ndevice = \"drive_bus\"\nkind = \"bus_off\"\n",
+        VM_SCENARIO.replace("name = \"vm-push\"", "name = \"vm-bus-off\"")
+    );
+    let run = rollator_sim_on_vcan("sb", "vm-bus-off", &scenario).await;
+    let marks = safety_marks(&run);
+    let armed = marks
         .iter()
-        .map(|m| m["state"].as_str().unwrap())
-        .collect();
-    assert!(states.contains(&"armed"), "{states:?}");
-    assert!(!states.contains(&"fault"), "{states:?}\n{stderr}");
-    assert!(out.join("vm-push-modified.csv").exists());
-    let _ = std::fs::remove_dir_all(&dir);
+        .position(|m| m.1 == "armed")
+        .unwrap_or_else(|| panic!("never armed: {marks:?}\n{}", run["stderr"]));
+    let (t_s, _, fault) = marks[armed..]
+        .iter()
+        .find(|m| m.1 == "fault")
+        .unwrap_or_else(|| panic!("no fault after the bus-off: {marks:?}\n{}", run["stderr"]));
+    assert_eq!(fault.as_deref(), Some("drive bus: bus-off"), "{marks:?}");
+    // Not before the fault's time (the scenario's clock starts at arming).
+    assert!(*t_s >= 2.0, "{marks:?}");
 }

@@ -6,14 +6,17 @@
 
 use std::time::{Duration, Instant};
 
-use rollator_can::{BusEvent, CanFrame, TrySend, VirtualBus, bus_event};
+use rollator_can::{
+    BusEvent, CanFrame, ErrorFrame, SocketCan, SocketCanError, SocketCanSender, TrySend,
+    VirtualBus, bus_event,
+};
 use rollator_canopen::EmcyCode;
 use rollator_robot::{RobotError, RunningRobot, ShutdownReport, Side};
 use rollator_sim::{FaultBus, FaultKind, FaultSide, FaultSpec};
 use rollator_time::{Clock, TokioClock};
 use tokio::task::JoinHandle;
 
-use crate::devices::Devices;
+use crate::devices::{DeviceBus, Devices};
 use crate::world::WorldHandle;
 
 /// A fault as it was carried out.
@@ -86,13 +89,43 @@ pub struct ProgramEnd {
     pub laser_commands_after: u64,
 }
 
-/// Whether a fault needs the in-process bus (error frames and a babbling node are put on it;
-/// a SocketCAN interface cannot be made to carry them from user space here).
+/// Whether a fault needs the in-process bus: a babbling node. Its harm is arbitration (its
+/// high-priority frames win every one, so nobody else's get on the wire), and only the
+/// in-process bus has arbitration and a bit rate; vcan delivers every frame at once, so a
+/// babbler there starves nobody. Error frames (bus-off, error-passive) go on either bus.
 pub fn needs_virtual_bus(kind: &FaultKind) -> bool {
-    matches!(
-        kind,
-        FaultKind::Babbling { .. } | FaultKind::BusOff { .. } | FaultKind::ErrorPassive { .. }
-    )
+    matches!(kind, FaultKind::Babbling { .. })
+}
+
+/// Whether a fault is put on a bus as an error frame.
+fn reports_bus_errors(kind: &FaultKind) -> Option<FaultBus> {
+    match *kind {
+        FaultKind::BusOff { bus } | FaultKind::ErrorPassive { bus } => Some(bus),
+        _ => None,
+    }
+}
+
+/// Where a bus's error frames are put: the in-process bus delivers them itself; on a SocketCAN
+/// interface a raw socket of the run's own sends them, and the kernel passes them to every
+/// socket whose error mask asks for their class, as it does a controller driver's reports.
+#[derive(Debug)]
+enum ErrorReporter {
+    Virtual(VirtualBus),
+    SocketCan(SocketCanSender),
+}
+
+impl ErrorReporter {
+    fn report(&mut self, error: ErrorFrame) -> Result<(), String> {
+        match self {
+            ErrorReporter::Virtual(bus) => {
+                bus.inject_error(error);
+                Ok(())
+            }
+            ErrorReporter::SocketCan(sender) => sender
+                .try_send(&CanFrame::Error(error))
+                .map_err(|kind| format!("{}: {kind}", sender.interface())),
+        }
+    }
 }
 
 fn steps(spec: &FaultSpec) -> Vec<(f64, Step)> {
@@ -189,6 +222,11 @@ pub(crate) struct Injector {
     started: Vec<bool>,
     pub(crate) injected: Vec<InjectedFault>,
     babblers: Vec<JoinHandle<()>>,
+    /// Per bus (drive bus, sensor bus): where its error frames go, opened by
+    /// [`Injector::open_error_reporters`] for the buses that have an error-frame fault.
+    error_reporters: [Option<ErrorReporter>; 2],
+    /// An error frame that could not be sent (the interface went away).
+    pub(crate) report_error: Option<String>,
     /// The shutdown a SIGTERM started.
     pub(crate) terminated: Option<JoinHandle<Result<ShutdownReport, RobotError>>>,
     /// When the program was asked to stop or killed (killed: true).
@@ -221,6 +259,8 @@ impl Injector {
             specs,
             injected: Vec::new(),
             babblers: Vec::new(),
+            error_reporters: [None, None],
+            report_error: None,
             terminated: None,
             program_end: None,
             noise: 0x9E37_79B9_7F4A_7C15,
@@ -230,6 +270,27 @@ impl Injector {
             hog_error: None,
             hog_cpu: Duration::ZERO,
         }
+    }
+
+    /// Opens where the error frames of the scenario's bus faults go, on `devices`' buses: on a
+    /// SocketCAN interface, a send-only raw socket (refused: the interface cannot be opened).
+    pub(crate) fn open_error_reporters(&mut self, devices: &Devices) -> Result<(), SocketCanError> {
+        for spec in &self.specs {
+            let Some(bus) = reports_bus_errors(&spec.kind) else {
+                continue;
+            };
+            let slot = &mut self.error_reporters[bus_index(bus)];
+            if slot.is_some() {
+                continue;
+            }
+            *slot = Some(match bus_of(devices, bus) {
+                DeviceBus::SocketCan(interface) => {
+                    ErrorReporter::SocketCan(SocketCan::open_sender(interface)?)
+                }
+                DeviceBus::Virtual(bus) => ErrorReporter::Virtual(bus.clone()),
+            });
+        }
+        Ok(())
     }
 
     /// When the next step is due, with the robot armed at `armed`.
@@ -274,11 +335,7 @@ impl Injector {
     }
 
     fn bus(devices: &Devices, bus: FaultBus) -> Option<&VirtualBus> {
-        match bus {
-            FaultBus::Drives => devices.drive_bus(),
-            FaultBus::Sensors => devices.sensor_bus(),
-        }
-        .virtual_bus()
+        bus_of(devices, bus).virtual_bus()
     }
 
     fn apply(
@@ -308,8 +365,21 @@ impl Injector {
                         BusEvent::Controller(bus_event::ControllerProblem::TxPassive),
                     ]
                 };
-                if let Some(bus) = Self::bus(devices, bus) {
-                    bus.inject_error(bus_event::encode(events));
+                let error = bus_event::encode(events);
+                match self.error_reporters[bus_index(bus)].as_mut() {
+                    Some(reporter) => {
+                        if let Err(problem) = reporter.report(error) {
+                            tracing::error!(%problem, "the fault's error frame was not sent");
+                            self.report_error.get_or_insert(format!(
+                                "the error frame of a bus fault was not sent on {problem}"
+                            ));
+                        }
+                    }
+                    None => {
+                        self.report_error.get_or_insert(
+                            "a bus fault's error reporter was not opened".to_string(),
+                        );
+                    }
                 }
             }
             Step::Jr3Silent(s) => devices.jr3(s).set_silent(true),
@@ -383,6 +453,20 @@ impl Injector {
 impl Drop for Injector {
     fn drop(&mut self) {
         self.stop();
+    }
+}
+
+fn bus_of(devices: &Devices, bus: FaultBus) -> &DeviceBus {
+    match bus {
+        FaultBus::Drives => devices.drive_bus(),
+        FaultBus::Sensors => devices.sensor_bus(),
+    }
+}
+
+fn bus_index(bus: FaultBus) -> usize {
+    match bus {
+        FaultBus::Drives => 0,
+        FaultBus::Sensors => 1,
     }
 }
 

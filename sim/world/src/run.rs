@@ -100,7 +100,7 @@ pub enum RunError {
     },
     /// A `[[fault]]` of the scenario cannot be carried out on SocketCAN.
     #[error(
-        "fault[{index}] ({label}): error frames and a babbling node are put on the in-process bus only; run it with --bus virtual"
+        "fault[{index}] ({label}): a babbling node needs the in-process bus (vcan has no arbitration, so a babbler there starves nobody); run it with --bus virtual"
     )]
     FaultNeedsVirtualBus {
         /// The entry's index.
@@ -108,6 +108,13 @@ pub enum RunError {
         /// The fault.
         label: String,
     },
+    /// The socket that puts a bus fault's error frames on a SocketCAN interface could not be
+    /// opened.
+    #[error("cannot open the socket for the scenario's bus-fault error frames: {0}")]
+    FaultReporter(#[source] rollator_can::SocketCanError),
+    /// A scenario fault could not be carried out (its error frame was not sent).
+    #[error("a scenario fault was not carried out: {0}")]
+    FaultNotCarriedOut(String),
     /// The async runtime could not be made.
     #[error("cannot make the async runtime: {0}")]
     Runtime(#[source] std::io::Error),
@@ -277,6 +284,9 @@ async fn run_on(
 
     let world = World::new(WorldSetup::new(scenario, &config));
     let devices = Devices::start(&config, &device_options, world.laser_view())?;
+    injector
+        .open_error_reporters(&devices)
+        .map_err(RunError::FaultReporter)?;
     let started = TokioClock.now();
     let world = world.spawn(&devices);
     let tap = |name: &str, bus: &DeviceBus, bitrate| {
@@ -457,6 +467,9 @@ async fn run_on(
         .collect();
     drop(devices);
     shutdown.map_err(|e| RunError::Shutdown(Box::new(e)))?;
+    if let Some(problem) = injector.report_error.take() {
+        return Err(RunError::FaultNotCarriedOut(problem));
+    }
     Ok(RunRecord {
         scenario: scenario.clone(),
         policy,

@@ -14,9 +14,9 @@
 //! `controller.estimator.feet_timeout`, which belongs to the laser the robot has. One
 //! exception follows from the band: the feet tracker's region of interest must reach the legs
 //! of a user standing at `d_min`, so `feet.region_of_interest.x_max_m` is moved to
-//! `-(d_min - 0.05)` when it stops nearer than that (the reference robot's -0.1 m is exactly
-//! the default `d_min`: a supervisor holding the user at the band's near edge would lose the
-//! legs there); `[full_stack].feet_region_x_max_m` sets it instead.
+//! `-(d_min - 0.05)` when it stops nearer than that (a scenario's band may be nearer than the
+//! configuration's, which the configuration's own check holds for its `d_min`);
+//! `[full_stack].feet_region_x_max_m` sets it instead.
 //!
 //! What the simulator sets: the transports, `laser.device`, `control_thread.allow_non_realtime
 //! = true` (no root needed) and `status.enabled = false` (the program's state is read in
@@ -30,10 +30,9 @@ use rollator_sim::{FullStackLaser, PolicyChoice, Scenario, config_for};
 /// The reference robot's configuration file, `control/robot/rollator.toml`.
 pub const REFERENCE_CONFIG: &str = include_str!("../../../control/robot/rollator.toml");
 
-/// How far inside the tracker's region the legs of a user at `d_min` are kept, m: the
-/// tracker's scatter of a leg's centre (a few millimetres) and the robot's own overshoot of the
-/// band (millimetres) with room to spare.
-pub const LEGS_INSIDE_M: f64 = 0.05;
+/// How far inside the tracker's region the legs of a user at `d_min` are kept, m: what the
+/// robot's configuration checks ([`rollator_robot::FEET_REGION_MARGIN_M`]).
+pub const LEGS_INSIDE_M: f64 = rollator_robot::FEET_REGION_MARGIN_M;
 
 /// Which buses the simulated robot uses.
 #[derive(Debug, Clone, PartialEq, Eq)]

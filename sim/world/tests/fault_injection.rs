@@ -1,5 +1,6 @@
-//! Faults from a scenario's `[[fault]]` entries: the ones only the in-process bus can carry
-//! are refused on SocketCAN before anything starts, naming the entry.
+//! Faults from a scenario's `[[fault]]` entries: the one only the in-process bus can carry (a
+//! babbling node: vcan has no arbitration) is refused on SocketCAN before anything starts,
+//! naming the entry. (Error frames go on vcan too: `tests/tests/vcan_robot.rs`.)
 
 use std::path::Path;
 
@@ -8,7 +9,7 @@ use rollator_world::run::{RunError, RunOptions, run_blocking};
 use rollator_world::{BaseConfig, BusChoice, DeviceOptions};
 
 #[test]
-fn error_frames_and_babbling_are_refused_on_socketcan_naming_the_entry() {
+fn a_babbling_node_is_refused_on_socketcan_naming_the_entry() {
     let path =
         Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/faults/05-babbling-node.toml");
     let scenario = Scenario::load(&path).unwrap();
