@@ -149,7 +149,7 @@ impl Default for FeetTrackerConfig {
             range_noise_sd_m: 0.010,
             region_of_interest: Region {
                 x_min_m: -1.4,
-                x_max_m: -0.1,
+                x_max_m: -0.05,
                 y_min_m: -0.6,
                 y_max_m: 0.6,
             },

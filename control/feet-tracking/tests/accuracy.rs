@@ -5,8 +5,8 @@ mod support;
 use rollator_feet_tracking::TrackStatus;
 use rollator_laser_emulator::render::{LegSection, RangeNoise, ScanGeometry, WalkingUser};
 use support::{
-    rear_laser, run_standing, run_standing_apart, run_standing_legs, run_walking,
-    standing_separation,
+    config_for, rear_laser, run_standing, run_standing_apart, run_standing_legs, run_walking,
+    run_walking_with, standing_separation,
 };
 
 /// Palleja et al. 2009 (Sensors 9:9133) report a static leg-position error below 10 mm for a
@@ -88,14 +88,18 @@ fn walking_user_is_tracked_through_half_a_minute_of_gait_without_loss() {
 #[test]
 fn a_leg_hidden_while_swinging_is_found_again_when_it_reappears() {
     // Brisk steps so close to the rollator that the swinging foot leaves the region of
-    // interest (closer than 0.1 m to the laser) once per step: the tracker coasts that leg and
-    // must pick it up again instead of extrapolating it away and losing the user.
+    // interest once per step (a region that ends 0.1 m behind the laser, as on a robot whose
+    // frame is seen nearer than that): the tracker coasts that leg and must pick it up again
+    // instead of extrapolating it away and losing the user.
     let user = WalkingUser {
         speed_mps: 1.2,
         step_length_m: 0.7,
         ..WalkingUser::typical()
     };
-    let figures = run_walking(urg(), user, 300, 12);
+    let laser = urg();
+    let mut config = config_for(&laser);
+    config.region_of_interest.x_max_m = -0.1;
+    let figures = run_walking_with(laser, config, user, 300, 12);
     assert_eq!(figures.without_midpoint, 0, "the user was lost");
     let coasting = figures.coasting_share();
     assert!(
@@ -192,11 +196,12 @@ fn elliptical_legs_are_placed_by_their_learnt_depth() {
 /// The supervisor holds the feet on `d_min` (0.1 m) in the paper's scenario: a tracker that is
 /// accurate only over the standing goal's 0.3-0.8 m moves the band where it matters most (a
 /// shape estimator that placed such a user 10-20 mm too far let the full stack sit 16 mm inside
-/// `d_min` for seconds). At 0.12 m the front of the legs is 65 mm from the laser. (At 0.1 m
-/// the leg centres lie on the tracker's region edge, `region.x_max_m` = -0.1.)
+/// `d_min` for seconds). At 0.1 m the front of the legs is 45 mm from the laser, and the leg
+/// centres are 50 mm inside the tracker's region (`region.x_max_m` = -0.05: the robot's
+/// configuration holds it 50 mm inside `d_min`).
 #[test]
 fn a_user_on_the_near_edge_of_the_band_is_placed_as_accurately_as_farther_away() {
-    for (seed, distance) in [0.12, 0.15, 0.2].into_iter().enumerate() {
+    for (seed, distance) in [0.1, 0.12, 0.15, 0.2].into_iter().enumerate() {
         let figures = run_standing(urg(), distance, 100, 10 + seed as u64);
         assert_eq!(figures.without_midpoint, 0, "{distance} m: {figures:?}");
         assert_eq!(figures.coasting, 0, "{distance} m: a leg was missed");

@@ -98,10 +98,10 @@ mod summary;
 
 pub use config::{
     AfterStop, Buses, CanBus, ConfigError, ConfigSummary, ControlThread, Diagnostics, Drive,
-    Drives, FlightRecorderConfig, Jr3Mode, Jr3Sensor, Jr3Sensors, Laser, LaserModel, LaserMount,
-    LogFormat, REFERENCE_FEET_TIMEOUT_S, REFERENCE_OVERRIDES, REQUIRED_KEYS, RobotConfig,
-    SafetyLimits, StatusSocket, Transport, UNSET_BY_DEFAULT, VelocityMode, VelocityUnit,
-    defaults_toml,
+    Drives, FEET_REGION_MARGIN_M, FlightRecorderConfig, Jr3Mode, Jr3Sensor, Jr3Sensors, Laser,
+    LaserModel, LaserMount, LogFormat, REFERENCE_FEET_TIMEOUT_S, REFERENCE_OVERRIDES,
+    REQUIRED_KEYS, RobotConfig, SafetyLimits, StatusSocket, Transport, UNSET_BY_DEFAULT,
+    VelocityMode, VelocityUnit, defaults_toml,
 };
 pub use safety::{
     ArmingReadiness, Bus, BusHealth, BusState, ClearRefused, ControlRequest, ControlThreadHealth,

@@ -175,6 +175,9 @@ fn bad_files_are_refused_naming_the_key() {
         // The tracker's own validation.
         (&[Set("feet.leg_min_points", "2")], "feet.leg_min_points", "too few"),
         (&[Set("feet.laser.x_m", "0.0")], "feet.laser", "laser.mount"),
+        // The tracker's region against the band: a user held at d_min stays in it.
+        (&[Set("feet.region_of_interest.x_max_m", "-0.1")], "feet.region_of_interest.x_max_m", "at least -0.050 m"),
+        (&[Set("controller.distance.d_min", "0.05")], "feet.region_of_interest.x_max_m", "controller.distance.d_min = 0.05 m"),
         // Laser.
         (&[Set("laser.model", "\"lms\"")], "laser.model", "unknown variant"),
         (&[Set("laser.steps", "[0, 725]")], "laser.steps", "URG-04LX"),

@@ -30,14 +30,18 @@ pub fn rear_laser(geometry: ScanGeometry, noise: RangeNoise) -> LaserSetup {
     }
 }
 
-/// A tracker configured for `laser`.
-pub fn tracker_for(laser: &LaserSetup) -> FeetTracker {
-    let config = FeetTrackerConfig::for_laser(
+/// The tracker's configuration for `laser`.
+pub fn config_for(laser: &LaserSetup) -> FeetTrackerConfig {
+    FeetTrackerConfig::for_laser(
         laser.geometry.min_range_m,
         laser.geometry.max_range_m,
         laser.noise.sigma_m.max(0.001),
-    );
-    FeetTracker::new(config, laser.geometry.step_count()).expect("valid default config")
+    )
+}
+
+/// A tracker configured for `laser`.
+pub fn tracker_for(laser: &LaserSetup) -> FeetTracker {
+    FeetTracker::new(config_for(laser), laser.geometry.step_count()).expect("valid default config")
 }
 
 /// Room around the user: a wall behind, walls at the sides, a chair leg inside the region
@@ -169,8 +173,21 @@ pub fn run_world(
     world: impl Fn(f64, &mut Scene),
     truth: impl Fn(f64) -> [f64; 2],
 ) -> RunFigures {
+    run_world_with(laser, config_for(&laser), scans, seed, world, truth)
+}
+
+/// [`run_world`] with the tracker configured by `config`.
+pub fn run_world_with(
+    laser: LaserSetup,
+    config: FeetTrackerConfig,
+    scans: usize,
+    seed: u64,
+    world: impl Fn(f64, &mut Scene),
+    truth: impl Fn(f64) -> [f64; 2],
+) -> RunFigures {
     let mut source = ScanSource::new(laser, seed);
-    let mut tracker = tracker_for(&laser);
+    let mut tracker =
+        FeetTracker::new(config, laser.geometry.step_count()).expect("valid tracker config");
     let period = laser.geometry.scan_period_s;
     let mut figures = RunFigures::default();
     for k in 0..scans {
@@ -207,8 +224,20 @@ pub fn run_world(
 
 /// A walking user in a room.
 pub fn run_walking(laser: LaserSetup, user: WalkingUser, scans: usize, seed: u64) -> RunFigures {
-    run_world(
+    run_walking_with(laser, config_for(&laser), user, scans, seed)
+}
+
+/// [`run_walking`] with the tracker configured by `config`.
+pub fn run_walking_with(
+    laser: LaserSetup,
+    config: FeetTrackerConfig,
+    user: WalkingUser,
+    scans: usize,
+    seed: u64,
+) -> RunFigures {
+    run_world_with(
         laser,
+        config,
         scans,
         seed,
         |t, scene| {

@@ -38,6 +38,13 @@ pub use error::ConfigError;
 pub use render::defaults_toml;
 pub use validate::ConfigSummary;
 
+/// How far inside `controller.distance.d_min` the feet tracker's region must reach
+/// (`feet.region_of_interest.x_max_m` at least this minus `d_min`), m: a user held at the band's
+/// near edge has the centres of their legs there, and the tracker's scatter of a leg's centre
+/// (a few millimetres) and the robot's overshoot of the band (millimetres) must not take them
+/// out of it.
+pub const FEET_REGION_MARGIN_M: f64 = 0.05;
+
 /// Keys without a default: a file must set each of them (see the module docs for why).
 pub const REQUIRED_KEYS: &[&str] = &[
     "buses.drives.interface",

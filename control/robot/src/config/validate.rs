@@ -3,7 +3,10 @@
 use std::time::Duration;
 
 use super::error::{ConfigError, KeyError};
-use super::{AfterStop, CanBus, Drive, Jr3Mode, Jr3Sensor, RobotConfig, Transport, VelocityUnit};
+use super::{
+    AfterStop, CanBus, Drive, FEET_REGION_MARGIN_M, Jr3Mode, Jr3Sensor, RobotConfig, Transport,
+    VelocityUnit,
+};
 
 /// What a configuration that passed its checks puts on its buses.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -619,6 +622,22 @@ impl RobotConfig {
             };
             KeyError::new(key, format!("{}: {}", e.value, e.reason)).with_source(e)
         })?;
+
+        // The supervisor holds a user who comes too near on `d_min`, and an overshoot takes them
+        // a little inside it: their legs must stay in the tracker's region there, or they read
+        // as feet lost and the robot stops where it should move away.
+        let d_min = self.controller.distance.d_min;
+        let x_max = self.feet.region_of_interest.x_max_m;
+        if x_max < FEET_REGION_MARGIN_M - d_min {
+            return Err(KeyError::new(
+                "feet.region_of_interest.x_max_m",
+                format!(
+                    "{x_max} m ends the legs' search {:.3} m behind the robot, but a user held at the band's near edge (controller.distance.d_min = {d_min} m) has the centres of their legs there: set it to at least {:.3} m ({FEET_REGION_MARGIN_M} m inside d_min), or the legs of a user too near are lost and the robot stops instead of moving away",
+                    -x_max,
+                    FEET_REGION_MARGIN_M - d_min
+                ),
+            ));
+        }
 
         let scan = self.laser.model.scan_period();
         let feet_timeout = self.controller.estimator.feet_timeout;
