@@ -35,14 +35,18 @@
 //!
 //! - [`Jr3Machine`]: the host side as an I/O-free [`rollator_time::Machine`] (`Input` and
 //!   `Transmit` are CAN frames): init sequence, ACK timeouts, SYNC production, staleness,
-//!   re-initialisation on BOOTUP. [`Jr3Driver`] is this machine in
+//!   re-initialisation on BOOTUP. In sync mode it takes the bus's SYNC (0x080) too, to count
+//!   lost pairs against: its transport must let 0x080 through (no acceptance filter, or one
+//!   that passes it). [`Jr3Driver`] is this machine in
 //!   [`rollator_can::MachineDriver`]; a simulated world may step the machine itself.
 //! - The codec: every operation as a typed [`Command`] or [`Reply`], encoded to and decoded
 //!   from [`rollator_can::CanFrame`]s ([`Command::encode`], [`decode_reply`]). The sensor's side
 //!   (decoding commands, encoding replies) is behind the cargo feature `device`, which only the
 //!   emulator enables.
 //! - Samples: raw counts to SI ([`Wrench`], N and N m) with the [`FullScales`], saturation
-//!   flags, FORCES/MOMENTS pairing by frame counter ([`Pairer`], [`Scaler`]).
+//!   flags, FORCES/MOMENTS pairing by frame counter, lost pairs counted from the SYNCs left
+//!   unanswered in sync mode and from the counter's steps otherwise ([`Pairer`],
+//!   [`PairingStats::missed_pairs`], [`Scaler`]).
 //! - [`HandleForceEstimator`]: the driving force and yaw moment (`F_h` of the controller) from
 //!   the left and right handle sensors through their mounting geometry ([`SensorMount`]), with
 //!   dead-band and hands-off.

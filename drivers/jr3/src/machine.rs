@@ -9,11 +9,11 @@
 use std::collections::VecDeque;
 use std::time::{Duration, Instant};
 
-use rollator_can::CanFrame;
+use rollator_can::{CanFrame, CanId};
 use rollator_time::Machine;
 use serde::{Deserialize, Serialize};
 
-use crate::codec::{AckStatus, Command, Cutoff, NodeId, Reply, decode_reply, sync_frame};
+use crate::codec::{AckStatus, Command, Cutoff, NodeId, Reply, SYNC_ID, decode_reply, sync_frame};
 use crate::error::Jr3Error;
 use crate::sample::{
     DEFAULT_NEAR_SATURATION, FullScales, Pairer, PairingStats, Scaler, WrenchSample,
@@ -25,13 +25,16 @@ use crate::sample::{
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(tag = "produced_by", rename_all = "snake_case", deny_unknown_fields)]
 pub enum SyncSource {
-    /// Another node (the CANopen master) sends SYNC every `period`; the driver only listens.
+    /// Another node (the CANopen master) sends SYNC every `period`; the driver only listens,
+    /// and counts a SYNC it sees answered by no pair as a lost pair (its transport must let
+    /// 0x080 through).
     Bus {
-        /// The SYNC period, for counter-gap accounting.
+        /// The SYNC period (the counter's expected step).
         #[serde(rename = "period_ms", with = "crate::duration_ms")]
         period: Duration,
     },
-    /// This driver sends SYNC (0x080) every `period` while streaming.
+    /// This driver sends SYNC (0x080) every `period` while streaming, and counts a SYNC it
+    /// sent answered by no pair as a lost pair.
     Driver {
         /// The SYNC period.
         #[serde(rename = "period_ms", with = "crate::duration_ms")]
@@ -582,6 +585,11 @@ impl Jr3Machine {
     }
 }
 
+/// Whether `frame` is the bus SYNC (id 0x080; any length: a CANopen SYNC may carry a counter).
+fn is_sync(frame: &CanFrame) -> bool {
+    matches!(frame, CanFrame::Data(d) if d.id() == CanId::Standard(SYNC_ID))
+}
+
 impl Machine for Jr3Machine {
     type Input = CanFrame;
     type Transmit = CanFrame;
@@ -590,6 +598,18 @@ impl Machine for Jr3Machine {
     /// Takes a received frame (frames of other nodes are ignored).
     fn handle_input(&mut self, frame: &CanFrame, received_at: Instant) {
         let node = self.config.node;
+        if is_sync(frame) {
+            // The bus's SYNC, which the sensor answers with a pair: what lost pairs are counted
+            // against (a SYNC this driver produces is counted as it is sent).
+            if let StreamMode::Sync {
+                source: SyncSource::Bus { .. },
+                ..
+            } = self.config.mode
+            {
+                self.pairer.sync(received_at);
+            }
+            return;
+        }
         let reply = match decode_reply(frame) {
             Ok((n, reply)) if n == node => reply,
             Ok(_) => return,
@@ -610,12 +630,23 @@ impl Machine for Jr3Machine {
         match reply {
             Reply::Forces(t) => self.pairer.forces(t, received_at),
             Reply::Moments(t) => {
-                let Some(scaler) = self.scaler else {
+                // Every pair goes through the pairer, also before the full scales are known:
+                // the lost-pair accounting then follows the SYNCs from the start.
+                let Some((raw, counter, forces_at)) = self.pairer.moments(t) else {
                     return;
                 };
-                if let Some(sample) = self.pairer.moments_scaled(t, &scaler)
+                if let Some(scaler) = self.scaler
                     && self.phase == Phase::Streaming
                 {
+                    let (wrench, saturation) = scaler.scale(&raw);
+                    let sample = WrenchSample {
+                        node,
+                        wrench,
+                        raw,
+                        counter,
+                        received_at: forces_at,
+                        saturation,
+                    };
                     self.last_sample = Some(received_at);
                     if self.stale {
                         self.stale = false;
@@ -683,6 +714,7 @@ impl Machine for Jr3Machine {
             && now >= at
         {
             self.outbox.push_back(sync_frame());
+            self.pairer.sync(now);
             let period = self.config.mode.pair_period();
             // Keep the SYNC grid; if we fell behind by more than a period, restart it from now.
             let next = at + period;
@@ -885,5 +917,238 @@ mod tests {
             Some(Jr3Event::Sample(s)) => assert_eq!(s.wrench.fx, 100.0),
             other => panic!("expected a sample, got {other:?}"),
         }
+    }
+
+    // Lost-pair accounting in sync mode: pairs are counted lost from the SYNCs left
+    // unanswered, so a SYNC the host sends late is not blamed on the sensor.
+
+    fn ms(ms: f64) -> Duration {
+        Duration::from_secs_f64(ms / 1000.0)
+    }
+
+    /// A machine streaming in `mode` from the returned instant (configured full scales, no
+    /// zeroing), and that instant.
+    fn streaming(mode: StreamMode) -> (Jr3Machine, Instant) {
+        let t0 = ManualClock::new().now();
+        let mut config = Jr3Config::new(node(), mode);
+        config.full_scales = Some(FullScales {
+            forces_n: [100; 3],
+            moments_dnm: [100; 3],
+        });
+        config.zero_on_init = false;
+        let mut m = Jr3Machine::new(config);
+        m.initialise(t0);
+        assert_eq!(sent_command(&mut m), Command::GetState);
+        ack(&mut m, Reply::Ack(AckStatus::Ready), t0);
+        sent_command(&mut m);
+        ack(&mut m, Reply::Ack(AckStatus::Ready), t0);
+        assert!(matches!(m.poll_event(), Some(Jr3Event::Initialised { .. })));
+        (m, t0)
+    }
+
+    fn sync_mode(source: SyncSource) -> StreamMode {
+        StreamMode::Sync {
+            cutoff: Cutoff::NONE,
+            source,
+        }
+    }
+
+    fn bus_sync() -> StreamMode {
+        sync_mode(SyncSource::Bus { period: ms(1.0) })
+    }
+
+    /// The sensor's sample counter at `t`: one count per 128.5 us since `t0`.
+    fn counter_at(t0: Instant, t: Instant) -> u16 {
+        ((t - t0).as_nanos() / crate::sample::SENSOR_SAMPLE_PERIOD.as_nanos()) as u16
+    }
+
+    /// How the sensor answers one SYNC.
+    #[derive(Clone, Copy, PartialEq)]
+    enum Answer {
+        Pair,
+        /// Nothing (the SYNC was missed, or both frames lost).
+        Nothing,
+        /// The FORCES frame is lost: the MOMENTS frame is an orphan.
+        MomentsOnly,
+        /// The MOMENTS frame carries another counter (the emulator's `corrupt_next_pairs`).
+        Mismatch,
+    }
+
+    /// The answer to a SYNC at `sync_at`, arriving at `at`.
+    fn answer(m: &mut Jr3Machine, t0: Instant, sync_at: Instant, at: Instant, how: Answer) {
+        let counter = counter_at(t0, sync_at);
+        let triple = |counter| RawTriple {
+            values: [0; 3],
+            counter,
+        };
+        match how {
+            Answer::Nothing => {}
+            Answer::Pair | Answer::Mismatch => {
+                ack(m, Reply::Forces(triple(counter)), at);
+                let moments = if how == Answer::Mismatch {
+                    counter.wrapping_add(1)
+                } else {
+                    counter
+                };
+                ack(m, Reply::Moments(triple(moments)), at);
+            }
+            Answer::MomentsOnly => ack(m, Reply::Moments(triple(counter)), at),
+        }
+    }
+
+    /// Samples delivered so far (drains the events).
+    fn samples_delivered(m: &mut Jr3Machine) -> usize {
+        std::iter::from_fn(|| m.poll_event())
+            .filter(|e| matches!(e, Jr3Event::Sample(_)))
+            .count()
+    }
+
+    /// Sync mode with the bus producing the SYNC: a SYNC at each of `syncs_ms` after the start,
+    /// each answered `latency` later as `how` says (a pair unless listed), the frames taken in
+    /// the order of their times on the wire. With `host_sees_sync` false the SYNCs reach the
+    /// sensor only (the counter-based fallback). Returns the pairing counters and the samples
+    /// delivered.
+    fn bus_run(
+        syncs_ms: &[f64],
+        latency: Duration,
+        how: &[(usize, Answer)],
+        host_sees_sync: bool,
+    ) -> (PairingStats, usize) {
+        let (mut m, t0) = streaming(bus_sync());
+        // (time, the SYNC's index, whether this is the SYNC itself)
+        let mut wire: Vec<(Instant, usize, bool)> = Vec::new();
+        for (i, &at) in syncs_ms.iter().enumerate() {
+            wire.push((t0 + ms(at), i, true));
+            wire.push((t0 + ms(at) + latency, i, false));
+        }
+        wire.sort_by_key(|&(at, i, is_sync)| (at, i, !is_sync));
+        for (at, i, is_sync) in wire {
+            if is_sync {
+                if host_sees_sync {
+                    m.handle_input(&sync_frame(), at);
+                }
+            } else {
+                let how = how
+                    .iter()
+                    .find(|&&(j, _)| j == i)
+                    .map_or(Answer::Pair, |&(_, a)| a);
+                answer(&mut m, t0, t0 + ms(syncs_ms[i]), at, how);
+            }
+        }
+        let delivered = samples_delivered(&mut m);
+        (m.pairing_stats(), delivered)
+    }
+
+    /// SYNC every 1 ms, but the 11th comes 3 ms after the 10th (the host was late).
+    fn late_syncs() -> Vec<f64> {
+        (1..=10).chain(13..=30).map(f64::from).collect()
+    }
+
+    #[test]
+    fn late_bus_syncs_lose_no_pair() {
+        let syncs = late_syncs();
+        // Answered within the period, and after the next SYNC (the pair still in flight).
+        for latency in [ms(0.3), ms(1.2), ms(2.5)] {
+            let (stats, delivered) = bus_run(&syncs, latency, &[], true);
+            assert_eq!(delivered, syncs.len(), "latency {latency:?}");
+            assert_eq!(stats.pairs, syncs.len() as u64);
+            assert_eq!(stats.missed_pairs, 0, "latency {latency:?}");
+        }
+        // What the counter alone says (the host sees no SYNC): two pairs lost in the gap.
+        let (stats, _) = bus_run(&syncs, ms(0.3), &[], false);
+        assert_eq!(stats.missed_pairs, 2);
+    }
+
+    #[test]
+    fn a_pair_really_lost_on_the_bus_counts_one() {
+        let regular: Vec<f64> = (1..=30).map(f64::from).collect();
+        for syncs in [&regular, &late_syncs()] {
+            for latency in [ms(0.3), ms(1.2)] {
+                for how in [Answer::Nothing, Answer::MomentsOnly, Answer::Mismatch] {
+                    // The 6th SYNC, and the 12th (right after the late one in `late_syncs`).
+                    for lost in [5, 11] {
+                        let (stats, delivered) = bus_run(syncs, latency, &[(lost, how)], true);
+                        let case = format!("latency {latency:?}, SYNC {lost} lost");
+                        assert_eq!(delivered, syncs.len() - 1, "{case}");
+                        assert_eq!(stats.missed_pairs, 1, "{case}");
+                        assert_eq!(
+                            (stats.orphan_moments, stats.counter_mismatches),
+                            match how {
+                                Answer::MomentsOnly => (1, 0),
+                                Answer::Mismatch => (0, 1),
+                                _ => (0, 0),
+                            },
+                            "{case}"
+                        );
+                    }
+                }
+            }
+        }
+        // Three in a row.
+        let how = [5, 6, 7].map(|i| (i, Answer::Nothing));
+        let (stats, _) = bus_run(&regular, ms(0.3), &how, true);
+        assert_eq!(stats.missed_pairs, 3);
+    }
+
+    /// Sync mode with this driver producing the SYNC, its wake-ups at `wakeups_ms`: each SYNC
+    /// it sends is answered `latency` later (nothing for the SYNCs listed in `unanswered`).
+    fn driver_run(wakeups_ms: &[f64], latency: Duration, unanswered: &[usize]) -> PairingStats {
+        let mode = sync_mode(SyncSource::Driver { period: ms(1.0) });
+        let (mut m, t0) = streaming(mode);
+        let mut in_flight: VecDeque<(Instant, Instant)> = VecDeque::new();
+        let mut sent = 0;
+        for &wake in wakeups_ms {
+            let now = t0 + ms(wake);
+            // Answers that arrived before this wake-up are taken first.
+            while let Some(&(sync_at, at)) = in_flight.front()
+                && at <= now
+            {
+                in_flight.pop_front();
+                answer(&mut m, t0, sync_at, at, Answer::Pair);
+            }
+            m.handle_timeout(now);
+            while let Some(frame) = m.poll_transmit() {
+                assert_eq!(frame, sync_frame());
+                if !unanswered.contains(&sent) {
+                    in_flight.push_back((now, now + latency));
+                }
+                sent += 1;
+            }
+        }
+        m.pairing_stats()
+    }
+
+    #[test]
+    fn late_driver_syncs_lose_no_pair() {
+        // The machine keeps its 1 ms grid; one wake-up comes 3 ms after the one before.
+        let wakeups = late_syncs();
+        for latency in [ms(0.3), ms(1.2)] {
+            let stats = driver_run(&wakeups, latency, &[]);
+            assert_eq!(stats.missed_pairs, 0, "latency {latency:?}");
+            assert!(stats.pairs >= 25, "{stats:?}");
+            // A SYNC answered by nothing is a lost pair, also right after the late one.
+            for lost in [5, 11] {
+                let stats = driver_run(&wakeups, latency, &[lost]);
+                assert_eq!(stats.missed_pairs, 1, "latency {latency:?}, SYNC {lost}");
+            }
+        }
+    }
+
+    #[test]
+    fn async_mode_counts_from_the_counter_and_ignores_sync() {
+        let mode = StreamMode::Async {
+            cutoff: Cutoff::NONE,
+            period: ms(1.0),
+        };
+        let (mut m, t0) = streaming(mode);
+        // A pair every 1 ms on the sensor's clock but the 11th 3 ms after the 10th, and a
+        // CANopen SYNC on the bus after each (which an async sensor does not answer).
+        for at in late_syncs() {
+            let at = t0 + ms(at);
+            answer(&mut m, t0, at, at, Answer::Pair);
+            m.handle_input(&CanFrame::data_std(0x080, &[1]), at + ms(0.5));
+        }
+        assert_eq!(samples_delivered(&mut m), late_syncs().len());
+        assert_eq!(m.pairing_stats().missed_pairs, 2);
     }
 }

@@ -1,5 +1,6 @@
 //! From FORCES and MOMENTS frames to SI wrenches: scaling, saturation, pairing by counter.
 
+use std::collections::VecDeque;
 use std::time::{Duration, Instant};
 
 use serde::{Deserialize, Serialize};
@@ -195,17 +196,43 @@ pub struct PairingStats {
     pub orphan_forces: u64,
     /// MOMENTS frames with no FORCES frame waiting.
     pub orphan_moments: u64,
-    /// Pairs estimated lost from counter jumps larger than the expected step.
+    /// Pairs lost, counted when the next pair is delivered.
+    ///
+    /// In sync mode, once SYNCs are reported ([`Pairer::sync`]), a lost pair is a SYNC left
+    /// unanswered: the SYNCs seen before the one the delivered pair answers and after the one
+    /// the previous pair answered, and never more than the counter-based estimate below (both
+    /// must agree that a sample period went by with no pair). A SYNC that comes late makes the
+    /// counter jump but leaves no SYNC unanswered, so the host's own lateness is not counted; a
+    /// pair still in flight when later SYNCs are seen is not counted either.
+    ///
+    /// In async mode, and in sync mode while no SYNC is seen: estimated from the counter's step
+    /// between consecutive pairs, `round(step / expected_step) - 1`.
     pub missed_pairs: u64,
 }
 
-/// Pairs FORCES and MOMENTS frames of one sensor by counter and watches the counter's steps.
+/// SYNCs kept waiting for their pair; older ones are dropped unanswered (and counted).
+const MAX_PENDING_SYNCS: usize = 64;
+
+/// Pairs FORCES and MOMENTS frames of one sensor by counter and counts the pairs lost: from the
+/// SYNCs left unanswered in sync mode, from the counter's steps otherwise (see
+/// [`PairingStats::missed_pairs`]).
 #[derive(Debug, Clone)]
 pub struct Pairer {
     node: NodeId,
     pending_forces: Option<(RawTriple, Instant)>,
     last_counter: Option<u16>,
     expected_step: f64,
+    pair_period: Duration,
+    /// When the SYNCs not yet answered were seen, oldest first.
+    pending_syncs: VecDeque<Instant>,
+    /// SYNCs dropped from `pending_syncs` unanswered (it was full).
+    overflowed_syncs: u64,
+    /// When the SYNC that the last delivered pair answered was seen.
+    last_answered_sync: Option<Instant>,
+    /// Whether a SYNC was seen since the reset.
+    syncs_seen: bool,
+    /// Pairs delivered in a row with no SYNC pending.
+    pairs_without_sync: u32,
     stats: PairingStats,
 }
 
@@ -219,14 +246,102 @@ impl Pairer {
             last_counter: None,
             expected_step: (pair_period.as_secs_f64() / SENSOR_SAMPLE_PERIOD.as_secs_f64())
                 .max(1.0),
+            pair_period,
+            pending_syncs: VecDeque::new(),
+            overflowed_syncs: 0,
+            last_answered_sync: None,
+            syncs_seen: false,
+            pairs_without_sync: 0,
             stats: PairingStats::default(),
         }
     }
 
-    /// Forgets partial pairs and the last counter (after STOP, start or a reboot).
+    /// Forgets partial pairs, the last counter and the SYNCs seen (after STOP, start or a
+    /// reboot).
     pub fn reset(&mut self) {
         self.pending_forces = None;
         self.last_counter = None;
+        self.pending_syncs.clear();
+        self.overflowed_syncs = 0;
+        self.last_answered_sync = None;
+        self.syncs_seen = false;
+        self.pairs_without_sync = 0;
+    }
+
+    /// Takes a SYNC that the sensor answers with one pair (sync mode: a SYNC seen on the bus,
+    /// or sent by this driver), at `at`. From then on pairs lost are counted from the SYNCs
+    /// left unanswered.
+    pub fn sync(&mut self, at: Instant) {
+        if self.pending_syncs.len() >= MAX_PENDING_SYNCS {
+            self.pending_syncs.pop_front();
+            self.overflowed_syncs += 1;
+        }
+        self.pending_syncs.push_back(at);
+        self.syncs_seen = true;
+    }
+
+    /// Pairs lost before a pair with `counter`, from the counter's step alone.
+    fn lost_by_counter(&self, counter: u16) -> u64 {
+        let Some(last) = self.last_counter else {
+            return 0;
+        };
+        // Wrapping difference: the u16 counter wraps every ~8.4 s.
+        let step = counter.wrapping_sub(last) as f64;
+        let steps = (step / self.expected_step).round();
+        if steps > 1.0 { steps as u64 - 1 } else { 0 }
+    }
+
+    /// Which pending SYNC a pair with `counter` answers (an index into `pending_syncs`, which
+    /// is not empty). The pair answers the SYNC seen about `step * 128.5 us` after the one the
+    /// last pair answered: the earliest pending SYNC seen from half a pair period before that
+    /// on. SYNCs after it are in flight (their pairs are still to come) and stay pending.
+    /// Without a reference (the first pair, or the last pair answered no SYNC seen) the
+    /// oldest: an answer attributed to too old a SYNC would leave a SYNC pending that is not
+    /// in flight, so every guess leans the other way.
+    fn answered_sync(&self, counter: u16) -> usize {
+        let (Some(previous), Some(last)) = (self.last_answered_sync, self.last_counter) else {
+            return 0;
+        };
+        let step = u32::from(counter.wrapping_sub(last));
+        let expected = previous + SENSOR_SAMPLE_PERIOD * step;
+        let earliest = expected
+            .checked_sub(self.pair_period / 2)
+            .unwrap_or(expected);
+        self.pending_syncs
+            .iter()
+            .position(|&seen| seen >= earliest)
+            .unwrap_or_else(|| {
+                // Every pending SYNC was seen earlier than expected: the earliest of those seen
+                // at the newest stamp (frames read in one go share a stamp).
+                let newest = self.pending_syncs[self.pending_syncs.len() - 1];
+                self.pending_syncs
+                    .iter()
+                    .position(|&seen| seen == newest)
+                    .unwrap_or(0)
+            })
+    }
+
+    /// Pairs lost before a delivered pair with `counter` (see [`PairingStats::missed_pairs`]);
+    /// consumes the SYNC it answers and those left unanswered before it.
+    fn lost_before(&mut self, counter: u16) -> u64 {
+        let by_counter = self.lost_by_counter(counter);
+        if self.pending_syncs.is_empty() {
+            self.last_answered_sync = None;
+            self.pairs_without_sync = self.pairs_without_sync.saturating_add(1);
+            // A pair with no SYNC pending answered one already taken for an earlier pair (or
+            // sent before the reset): nothing lost. Pairs keep coming with none: the host does
+            // not see the SYNCs (or the sensor streams async): the counter alone tells.
+            return if self.syncs_seen && self.pairs_without_sync < 2 {
+                0
+            } else {
+                by_counter
+            };
+        }
+        self.pairs_without_sync = 0;
+        let answered = self.answered_sync(counter);
+        let unanswered = answered as u64 + std::mem::take(&mut self.overflowed_syncs);
+        self.last_answered_sync = self.pending_syncs.drain(..=answered).next_back();
+        unanswered.min(by_counter)
     }
 
     /// What was rejected so far.
@@ -253,14 +368,7 @@ impl Pairer {
             return None;
         }
         let counter = forces.counter;
-        if let Some(last) = self.last_counter {
-            // Wrapping difference: the u16 counter wraps every ~8.4 s.
-            let step = counter.wrapping_sub(last) as f64;
-            let steps = (step / self.expected_step).round();
-            if steps > 1.0 {
-                self.stats.missed_pairs += steps as u64 - 1;
-            }
-        }
+        self.stats.missed_pairs += self.lost_before(counter);
         self.last_counter = Some(counter);
         self.stats.pairs += 1;
         let f = forces.values;
