@@ -449,4 +449,28 @@ mod tests {
             (3, 1, 1, 1)
         );
     }
+
+    #[test]
+    fn syncs_unanswered_beyond_those_kept_are_still_counted() {
+        let node = NodeId::new(1).unwrap();
+        let t0 = rollator_time::ManualClock::new().peek();
+        let period = Duration::from_millis(1);
+        let mut p = Pairer::new(node, period);
+        let counter = |k: u32| ((period * k).as_nanos() / SENSOR_SAMPLE_PERIOD.as_nanos()) as u16;
+        let mut answer = |p: &mut Pairer, k: u32| {
+            p.forces(triple([0; 3], counter(k)), t0 + period * k);
+            assert!(p.moments(triple([0; 3], counter(k))).is_some());
+        };
+        p.sync(t0 + period);
+        answer(&mut p, 1);
+        // The sensor answers none of the next 200 SYNCs (more than the 64 kept), then again.
+        for k in 2..=202 {
+            p.sync(t0 + period * k);
+        }
+        answer(&mut p, 202);
+        assert_eq!(p.stats().missed_pairs, 200);
+        p.sync(t0 + period * 203);
+        answer(&mut p, 203);
+        assert_eq!(p.stats().missed_pairs, 200);
+    }
 }
