@@ -457,7 +457,7 @@ mod tests {
         let period = Duration::from_millis(1);
         let mut p = Pairer::new(node, period);
         let counter = |k: u32| ((period * k).as_nanos() / SENSOR_SAMPLE_PERIOD.as_nanos()) as u16;
-        let mut answer = |p: &mut Pairer, k: u32| {
+        let answer = |p: &mut Pairer, k: u32| {
             p.forces(triple([0; 3], counter(k)), t0 + period * k);
             assert!(p.moments(triple([0; 3], counter(k))).is_some());
         };
