@@ -1057,6 +1057,13 @@ mod tests {
         // What the counter alone says (the host sees no SYNC): two pairs lost in the gap.
         let (stats, _) = bus_run(&syncs, ms(0.3), &[], false);
         assert_eq!(stats.missed_pairs, 2);
+        // Two SYNC producers for a while (the robot's temporary SYNC task and its control
+        // thread), one of them late: every SYNC is answered, nothing is lost.
+        let two: Vec<f64> = syncs.iter().flat_map(|&t| [t, t + 0.4]).collect();
+        for latency in [ms(0.3), ms(0.5)] {
+            let (stats, delivered) = bus_run(&two, latency, &[], true);
+            assert_eq!((stats.missed_pairs, delivered), (0, two.len()));
+        }
     }
 
     #[test]
