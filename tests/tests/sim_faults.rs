@@ -24,10 +24,14 @@
 //! at SCHED_FIFO 80. A hog at normal priority needs no stop: the robot must stay armed, keep
 //! the band, and the control thread must never miss `safety.max_consecutive_overruns` (3)
 //! deadlines in a row; were it to stop, the stop is held to the bounds of every other row.
-//! It needs SCHED_FIFO (root, as CI runs): without, it fails saying so. It is ignored by
-//! default: under a heavy parallel build the debug build's real-time run is not reliable
-//! (start-up faults before any hog, stops during it that break the deceleration bound; the
-//! figures are in docs/faults.md, "The CPU hog row"). Run it with
+//! It needs SCHED_FIFO (root, as CI runs): without, it fails saying so. The run puts this
+//! process's scheduler autogroup at the program's niceness (`rollator_world::host::AutogroupNice`):
+//! without it, a build in another session took half of the hog's CPU whatever the threads'
+//! niceness, and under such a build the row failed 11 times in 11 (docs/faults.md, "The CPU
+//! hog row"). It is still ignored by default: with that fixed, 43 runs in 51 held under load,
+//! and the others failed on JR3 counter gaps from late SYNCs (being changed in the JR3
+//! driver's pairer) or on stalls of the control thread's CPU below the scheduler (SCHED_FIFO
+//! 80 held off 2 to 100 ms) that this VM shows. Run it with
 //! `cargo nextest run -p rollator-tests --test sim_faults --run-ignored all -E 'test(cpu_hog)'`.
 
 use std::path::{Path, PathBuf};
@@ -172,7 +176,7 @@ fn every_fault_of_the_matrix_stops_the_robot_within_its_bounds() {
 }
 
 #[test]
-#[ignore = "real time: not reliable under a heavy parallel build (docs/faults.md, The CPU hog row); run with --run-ignored, as root"]
+#[ignore = "real time: JR3 counter gaps from late SYNCs and stalls of the control thread's CPU below the scheduler under load (docs/faults.md, The CPU hog row); run with --run-ignored, as root"]
 fn a_cpu_hog_beside_the_program_leaves_the_robot_armed_or_stops_it_within_bounds() {
     let rows = run_rows(is_cpu_hog, "fault-matrix-hog");
     assert_eq!(rows.len(), 1);

@@ -26,6 +26,83 @@ pub const HARDWARE_PRIORITY: i32 = 70;
 /// have, weighs a tenth of them (nice 0 against -10) and cannot starve the program on its own.
 pub const PROGRAM_NICE: i32 = -10;
 
+/// This process's scheduler autogroup at [`PROGRAM_NICE`] while a hog run lasts, restored
+/// after it.
+///
+/// With `kernel.sched_autogroup_enabled` (the default of Debian's kernels and of this
+/// machine's) the kernel shares a CPU first between autogroups (one per session: every
+/// `setsid`, terminal, CI job or service), by the groups' own niceness, and only then between
+/// the threads of a group by theirs. A thread's nice -10 then weighs only against the
+/// threads of its own session: a build in another session (another engineer's, a CI job
+/// beside) got half of the hog's CPU, nice 0 or not (measured: rustc 456 ms of CPU 1 in the
+/// hog's second, the hog 226 ms, the program's tasks 270 ms), the hog spun less than the
+/// row's quarter, and the program's tasks waited 5-8 ms for their CPU. The group's niceness
+/// (`/proc/self/autogroup`, Linux 2.6.38) is set to the program's for the run, so that the
+/// rest of this machine weighs a tenth of the run's session as the module docs intend.
+/// It is the session's group: other processes of the session (the test runner, tests
+/// beside) weigh as much for that time; their threads still weigh against the program's
+/// by their own niceness.
+#[derive(Debug)]
+pub struct AutogroupNice {
+    previous: i32,
+}
+
+/// Where the kernel shows and takes this process's autogroup niceness.
+const AUTOGROUP: &str = "/proc/self/autogroup";
+
+/// Hog runs holding the autogroup at [`PROGRAM_NICE`], and its niceness before the first.
+static AUTOGROUP_HELD: std::sync::Mutex<(usize, i32)> = std::sync::Mutex::new((0, 0));
+
+/// The niceness in `/proc/self/autogroup`'s text (`/autogroup-23 nice 0`).
+fn parse_autogroup_nice(text: &str) -> Option<i32> {
+    let mut words = text.split_whitespace();
+    while let Some(word) = words.next() {
+        if word == "nice" {
+            return words.next()?.parse().ok();
+        }
+    }
+    None
+}
+
+impl AutogroupNice {
+    /// Sets this process's autogroup to `nice` until the value is dropped. `Ok(None)`: the
+    /// kernel has no autogroups (nothing to set).
+    pub fn set(nice: i32) -> std::io::Result<Option<AutogroupNice>> {
+        let mut held = AUTOGROUP_HELD.lock().unwrap_or_else(|e| e.into_inner());
+        let text = match std::fs::read_to_string(AUTOGROUP) {
+            Ok(text) => text,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+            Err(e) => return Err(e),
+        };
+        let current = parse_autogroup_nice(&text).ok_or_else(|| {
+            std::io::Error::other(format!("{AUTOGROUP}: no niceness in {text:?}"))
+        })?;
+        if held.0 == 0 {
+            std::fs::write(AUTOGROUP, nice.to_string())?;
+            held.1 = current;
+        }
+        held.0 += 1;
+        Ok(Some(AutogroupNice { previous: held.1 }))
+    }
+
+    /// The autogroup's niceness before the first hog run set it.
+    pub fn previous(&self) -> i32 {
+        self.previous
+    }
+}
+
+impl Drop for AutogroupNice {
+    fn drop(&mut self) {
+        let mut held = AUTOGROUP_HELD.lock().unwrap_or_else(|e| e.into_inner());
+        held.0 = held.0.saturating_sub(1);
+        if held.0 == 0
+            && let Err(error) = std::fs::write(AUTOGROUP, held.1.to_string())
+        {
+            tracing::warn!(%error, "the autogroup's niceness could not be restored");
+        }
+    }
+}
+
 /// CPUs of this machine (as many as `sched_getaffinity` allows this process).
 pub fn cpu_count() -> usize {
     std::thread::available_parallelism().map_or(1, |n| n.get())
@@ -148,6 +225,9 @@ pub struct HostSetup {
     pub hog_cpus: Vec<usize>,
     /// The CPUs of [`HostSetup::hardware`]; empty: every CPU.
     pub hardware_cpus: Vec<usize>,
+    /// This process's autogroup at [`PROGRAM_NICE`] for as long as the setup lives (`None`:
+    /// no autogroups, or not permitted: logged).
+    pub autogroup: Option<AutogroupNice>,
 }
 
 /// A two-worker runtime whose threads run `on_thread_start` first (pinning, scheduling).
@@ -201,11 +281,16 @@ impl HostSetup {
                 tracing::warn!(%error, "the program's thread is not pinned to the hog's CPU");
             }
         })?;
+        let autogroup = AutogroupNice::set(PROGRAM_NICE).unwrap_or_else(|error| {
+            tracing::warn!(%error, "the run's autogroup is not at the program's niceness: other sessions on this machine weigh as much as the whole run");
+            None
+        });
         Ok(HostSetup {
             hardware,
             program,
             hog_cpus,
             hardware_cpus,
+            autogroup,
         })
     }
 }
@@ -298,5 +383,18 @@ fn thread_cpu_time() -> Duration {
 impl Drop for Hog {
     fn drop(&mut self) {
         let _ = self.stop();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::parse_autogroup_nice;
+
+    #[test]
+    fn the_autogroups_niceness_is_read_from_the_kernels_line() {
+        assert_eq!(parse_autogroup_nice("/autogroup-23 nice 0\n"), Some(0));
+        assert_eq!(parse_autogroup_nice("/autogroup-7 nice -10\n"), Some(-10));
+        assert_eq!(parse_autogroup_nice("/autogroup-7\n"), None);
+        assert_eq!(parse_autogroup_nice("/autogroup-7 nice x\n"), None);
     }
 }
