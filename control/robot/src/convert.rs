@@ -99,6 +99,9 @@ fn drive_config(name: &str, drive: &Drive, config: &RobotConfig) -> Result<Drive
     d.enable_timeout = Duration::from_millis(drive.enable_timeout_ms);
     d.command_timeout = Duration::from_millis(drive.command_timeout_ms);
     d.feedback_timeout = Duration::from_millis(drive.feedback_timeout_ms);
+    // The master's own disable (a lost heartbeat, a drive out of Operational) waits for the
+    // standstill the safety monitor uses.
+    d.standstill_wheel_speed = config.safety.standstill_rad_s;
     d.sdo = rollator_canopen::SdoClientConfig {
         timeout: Duration::from_millis(drive.sdo_timeout_ms),
         retries: 2,
@@ -452,6 +455,7 @@ mod tests {
             error: None,
             reboots: 0,
             feedback_fresh: true,
+            disabling_at_standstill: false,
         };
         let h = drive_health(&status, None);
         assert!(h.enabled && !h.fault && h.heartbeat_alive);

@@ -87,7 +87,9 @@ pub use frame::{
     CanFrame, CanId, DataFrame, ErrorFrame, FrameError, MAX_EXTENDED_ID, MAX_STANDARD_ID,
     ReceivedFrame, RemoteFrame,
 };
-pub use machine_driver::{MachineDriver, MachineDriverError};
+pub use machine_driver::{
+    MachineDriver, MachineDriverError, RECEIVED_BEFORE_DEADLINE, RECEIVED_PER_PASS,
+};
 pub use socketcan_backend::{SocketCan, SocketCanError, SocketCanSender};
 pub use transport::{
     CanFilter, CanTransport, TransportError, TransportErrorKind, frames, passes_filters,

@@ -187,6 +187,14 @@ pub struct DriveConfig {
     pub tpdos: [PdoConfig; 4],
     /// Extra vendor-specific writes done after the standard ones (and verified).
     pub extra_writes: Vec<SdoWrite>,
+    /// Wheel speed in rad/s under which the drive counts as standing still, for the master's
+    /// own disabling of a drive (lost heartbeat, left *Operational*): a drive that may be
+    /// moving is held in its quick stop until its measured speed is below this, and only
+    /// then switched off, so that its holding brake does not drop onto a rolling wheel.
+    pub standstill_wheel_speed: f64,
+    /// How long the master holds such a drive in its quick stop waiting for the standstill
+    /// before it switches it off anyway.
+    pub standstill_timeout: Duration,
 }
 
 /// The default RPDO layout: RPDO1 = controlword + target velocity, every SYNC; 2..4 off.
@@ -266,6 +274,17 @@ impl DriveConfig {
             rpdos: default_rpdos(),
             tpdos: default_tpdos(),
             extra_writes: Vec::new(),
+            // 5 mm/s at a 0.1 m wheel, the safety monitor's standstill: a brake that engages
+            // there stops the wheel in a few milliseconds, well under the quick stop's
+            // deceleration. Zero cannot be used: a drive holding zero against a push
+            // oscillates about it.
+            standstill_wheel_speed: 0.05,
+            // The quick stop from the top speed (15 rad/s at 3.14 m/s^2 on a 0.1 m wheel,
+            // 31.4 rad/s^2) takes 0.48 s, and the velocity loop settles into the standstill
+            // band within about 0.25 s more: 1 s covers both. A drive that is not still by
+            // then is not stopping by itself (it takes no quick stop, or the wheel is
+            // pushed), and its brake is what is left.
+            standstill_timeout: Duration::from_secs(1),
         }
     }
 
@@ -288,6 +307,12 @@ impl DriveConfig {
             .map_err(|e| bad("units", e.to_string()))?;
         if !(self.max_wheel_speed.is_finite() && self.max_wheel_speed > 0.0) {
             return Err(bad("max_wheel_speed", "must be a positive number".into()));
+        }
+        if !(self.standstill_wheel_speed.is_finite() && self.standstill_wheel_speed > 0.0) {
+            return Err(bad(
+                "standstill_wheel_speed",
+                "must be a positive number".into(),
+            ));
         }
         for p in self.rpdos.iter().chain(self.tpdos.iter()) {
             p.validate().map_err(|e| bad("pdos", e.to_string()))?;

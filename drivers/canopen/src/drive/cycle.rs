@@ -32,6 +32,7 @@ impl Drive {
         self.feedback_fresh = self.feedback.is_some_and(|f| {
             now.saturating_duration_since(f.received) <= self.config.feedback_timeout
         });
+        self.progress_disable_at_standstill(now);
         let state = self.statusword.and_then(|s| s.state());
         if self.goal == Goal::Enabled {
             let since = *self.enable_since.get_or_insert(now);
@@ -122,6 +123,10 @@ impl Drive {
         }
         if state.is_some() {
             self.fault_reset_requested = false;
+        }
+        if self.disable_at_standstill.is_some() {
+            // The master's disable waits for the standstill (see `disabling_at_standstill`).
+            return Command::QuickStop.controlword();
         }
         match self.goal {
             Goal::Disabled => Command::DisableVoltage.controlword(),

@@ -70,6 +70,9 @@ pub struct Drive {
     errors: u32,
     reboots: u32,
     enable_since: Option<Instant>,
+    /// The master decided to disable a drive that may be moving (lost heartbeat, left
+    /// *Operational*): since when it is held in its quick stop until standstill.
+    disable_at_standstill: Option<Instant>,
     feedback_fresh: bool,
     transmit: VecDeque<CanFrame>,
     events: VecDeque<DriveEvent>,
@@ -105,6 +108,7 @@ impl Drive {
             errors: 0,
             reboots: 0,
             enable_since: None,
+            disable_at_standstill: None,
             feedback_fresh: false,
             transmit: VecDeque::new(),
             events: VecDeque::new(),
@@ -162,22 +166,38 @@ impl Drive {
         }
     }
 
-    /// Asks for Operation enabled.
+    /// Asks for Operation enabled. It also ends the master's own stop before a disable
+    /// (see [`Drive::disabling_at_standstill`]): the application has its say.
     pub fn enable(&mut self) {
         if self.goal != Goal::Enabled {
             self.enable_since = None;
         }
         self.goal = Goal::Enabled;
+        self.disable_at_standstill = None;
     }
 
-    /// Asks for Switch on disabled (power off).
+    /// Asks for Switch on disabled (power off). While the master holds the drive in its
+    /// quick stop before disabling it ([`Drive::disabling_at_standstill`]), the power goes off
+    /// at standstill as the master's decision has it, not earlier.
     pub fn disable(&mut self) {
         self.goal = Goal::Disabled;
     }
 
-    /// Asks for a quick stop.
+    /// Asks for a quick stop. While the master holds the drive in its quick stop before
+    /// disabling it, this changes nothing: the drive is switched off at standstill.
     pub fn quick_stop(&mut self) {
         self.goal = Goal::QuickStop;
+    }
+
+    /// Whether the master, having decided to disable the drive (its heartbeat lost, or it
+    /// left *Operational*), holds it in its quick stop (controlword 0x0002, which a drive in
+    /// *Quick stop active* keeps, and a drive in *Fault reaction active* ignores) until its
+    /// measured speed is under [`DriveConfig::standstill_wheel_speed`], for at most
+    /// [`DriveConfig::standstill_timeout`]: cutting the power of a rolling wheel drops its
+    /// holding brake onto it. Then the drive is disabled, and stays so until the application
+    /// enables it.
+    pub fn disabling_at_standstill(&self) -> bool {
+        self.disable_at_standstill.is_some()
     }
 
     /// Sets or clears the halt bit (stop on the halt ramp, stay enabled).
@@ -230,6 +250,7 @@ impl Drive {
             error: self.error.clone(),
             reboots: self.reboots,
             feedback_fresh: self.feedback_fresh,
+            disabling_at_standstill: self.disabling_at_standstill(),
         }
     }
 
@@ -246,6 +267,7 @@ impl Drive {
             errors: self.errors,
             reboots: self.reboots,
             feedback_fresh: self.feedback_fresh,
+            disabling_at_standstill: self.disabling_at_standstill(),
         }
     }
 
@@ -388,14 +410,14 @@ impl Drive {
                         && from == Some(NmtState::Operational)
                         && matches!(to, NmtState::PreOperational | NmtState::Stopped)
                     {
-                        self.on_left_operational(to);
+                        self.on_left_operational(to, now);
                     }
                 }
                 HeartbeatEvent::Recovered => self.events.push_back(DriveEvent::HeartbeatRecovered),
                 HeartbeatEvent::Lost { last_state, .. } => {
                     // The drive is gone: whatever it does now, it must not be re-enabled
-                    // without the application's say.
-                    self.goal = Goal::Disabled;
+                    // without the application's say; it is disabled once it stands still.
+                    self.disable_once_still(now);
                     self.feedback_fresh = false;
                     self.report(DriveError::HeartbeatLost {
                         node: self.config.node,
@@ -408,10 +430,80 @@ impl Drive {
         }
     }
 
-    /// Without PDOs the drive gets no controlword: start it again, powered off, so that it
-    /// moves only when the application enables it.
-    fn on_left_operational(&mut self, state: NmtState) {
+    /// The master's own decision to switch the drive off, on a lost heartbeat or when it
+    /// left *Operational*: at once if it cannot be moving (its power stage off, in *Fault*,
+    /// nothing heard of its state) or its fresh feedback says it stands still; otherwise it
+    /// is held in its quick stop until it does ([`Drive::disabling_at_standstill`]). The goal
+    /// is *disabled* from now on either way.
+    fn disable_once_still(&mut self, now: Instant) {
         self.goal = Goal::Disabled;
+        if self.disable_at_standstill.is_none() && self.may_be_moving(now) {
+            tracing::info!(
+                drive = %self.config.name,
+                node = self.config.node.raw(),
+                "holding the drive in its quick stop until standstill before disabling it"
+            );
+            self.disable_at_standstill = Some(now);
+        }
+    }
+
+    /// Whether the drive may be turning its wheel: in *Operation enabled*, *Quick stop
+    /// active* or *Fault reaction active* (the power stage on), unless its feedback, fresh,
+    /// says it stands still.
+    fn may_be_moving(&self, now: Instant) -> bool {
+        let powered = matches!(
+            self.statusword.and_then(|s| s.state()),
+            Some(
+                DriveState::OperationEnabled
+                    | DriveState::QuickStopActive
+                    | DriveState::FaultReactionActive
+            )
+        );
+        powered && !self.measured_standstill(now)
+    }
+
+    /// Fresh feedback (within the feedback timeout) under the standstill speed.
+    fn measured_standstill(&self, now: Instant) -> bool {
+        self.feedback.is_some_and(|f| {
+            now.saturating_duration_since(f.received) <= self.config.feedback_timeout
+                && f.wheel_velocity.abs() < self.config.standstill_wheel_speed
+        })
+    }
+
+    /// Once a cycle while the drive is held in its quick stop before the master disables it:
+    /// ends the hold at standstill, when the drive's power stage is off by itself (a fault,
+    /// *Switch on disabled*), or after the timeout.
+    fn progress_disable_at_standstill(&mut self, now: Instant) {
+        let Some(since) = self.disable_at_standstill else {
+            return;
+        };
+        let waited = now.saturating_duration_since(since);
+        let timed_out = waited >= self.config.standstill_timeout;
+        if self.may_be_moving(now) && !timed_out {
+            return;
+        }
+        self.disable_at_standstill = None;
+        self.goal = Goal::Disabled;
+        if timed_out && self.may_be_moving(now) {
+            tracing::warn!(
+                drive = %self.config.name,
+                node = self.config.node.raw(),
+                "no standstill within {:?} of the quick stop: disabling the drive anyway",
+                self.config.standstill_timeout
+            );
+        } else {
+            tracing::info!(
+                drive = %self.config.name,
+                node = self.config.node.raw(),
+                "disabling the drive {waited:?} after its quick stop began"
+            );
+        }
+    }
+
+    /// Without PDOs the drive gets no controlword: start it again, to be powered off (once it
+    /// stands still), so that it moves only when the application enables it.
+    fn on_left_operational(&mut self, state: NmtState, now: Instant) {
+        self.disable_once_still(now);
         self.feedback_fresh = false;
         self.report(DriveError::LeftOperational {
             node: self.config.node,
@@ -471,6 +563,8 @@ impl Drive {
         self.feedback = None;
         self.feedback_fresh = false;
         self.goal = Goal::Disabled;
+        // Its power stage went off with the reboot.
+        self.disable_at_standstill = None;
         self.fault_reset_requested = false;
         self.last_controlword = Controlword(0);
         if unexpected {

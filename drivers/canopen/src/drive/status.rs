@@ -120,6 +120,10 @@ pub struct DriveStatus {
     pub reboots: u32,
     /// Whether TPDO1 arrived within the feedback timeout at the last SYNC.
     pub feedback_fresh: bool,
+    /// Whether the master holds the drive in its quick stop until standstill before it
+    /// disables it (its heartbeat lost, or it left *Operational*): `goal` is already
+    /// *disabled*, the controlword still quick stop.
+    pub disabling_at_standstill: bool,
 }
 
 /// The parts of [`DriveStatus`] that change, cheap to compare: the bus driver publishes a
@@ -136,4 +140,5 @@ pub(crate) struct StatusKey {
     pub(super) errors: u32,
     pub(super) reboots: u32,
     pub(super) feedback_fresh: bool,
+    pub(super) disabling_at_standstill: bool,
 }

@@ -416,3 +416,194 @@ fn a_drive_that_drops_out_of_operational_is_started_again_and_left_disabled() {
     assert_eq!(d.status().error, None, "cleared once it is back");
     assert_eq!(d.status().goal, Goal::Disabled, "not re-enabled by itself");
 }
+
+/// An enabled drive rolling at `wheel_rad_s` (0.5 m/s on the 0.1 m wheel: 5 rad/s), its
+/// heartbeat heard at `t0 + 10 ms`; returns the time of its last TPDO.
+fn rolling(d: &mut Drive, t0: Instant, wheel_rad_s: f64) -> Instant {
+    d.handle_heartbeat(
+        &Heartbeat {
+            node: drive_node(),
+            state: NmtState::Operational,
+        },
+        t0 + ms(10),
+    );
+    d.enable();
+    let raw = d.config().units.wheel_velocity_to_drive(wheel_rad_s);
+    let t = t0 + ms(11);
+    tpdo1(d, 0x0237, raw, t);
+    d.set_target(wheel_rad_s, t).unwrap();
+    assert_eq!(rpdo(d, t).0, 0x000F);
+    while d.poll_transmit().is_some() {}
+    while d.poll_event().is_some() {}
+    t
+}
+
+/// Runs the drive's quick stop as the drive does it, in *Quick stop active* from the first
+/// 0x0002 on, at `decel` rad/s² from `v0`, a TPDO and a cycle every millisecond from
+/// `from`; returns the controlwords and the speed of each cycle, until the first 0x0000 or
+/// `for_ms`.
+fn quick_stop_run(
+    d: &mut Drive,
+    from: Instant,
+    v0: f64,
+    decel: f64,
+    for_ms: u64,
+) -> Vec<(u16, f64)> {
+    let mut out = Vec::new();
+    let mut stopping = false;
+    let mut v = v0;
+    for k in 1..=for_ms {
+        let t = from + ms(k);
+        if stopping {
+            v = (v - decel * 0.001).max(0.0);
+        }
+        let sw = if stopping { 0x0217 } else { 0x0237 };
+        let raw = d.config().units.wheel_velocity_to_drive(v);
+        tpdo1(d, sw, raw, t);
+        let (cw, target) = rpdo(d, t);
+        assert_eq!(target, 0, "no velocity while being disabled");
+        out.push((cw, v));
+        if cw == 0x0002 {
+            stopping = true;
+        }
+        if cw == 0x0000 {
+            break;
+        }
+    }
+    out
+}
+
+#[test]
+fn a_rolling_drive_whose_heartbeat_is_lost_is_quick_stopped_and_disabled_only_at_standstill() {
+    let (mut d, t0) = running();
+    let t = rolling(&mut d, t0, 5.0);
+    // The heartbeat consumer fires 100 ms after the heartbeat at 10 ms; the TPDOs go on.
+    let lost_at = t0 + ms(110);
+    let raw = d.config().units.wheel_velocity_to_drive(5.0);
+    tpdo1(&mut d, 0x0237, raw, lost_at);
+    d.handle_timeout(lost_at);
+    assert!(t < lost_at);
+    let s = d.status();
+    assert!(matches!(s.error, Some(DriveError::HeartbeatLost { .. })));
+    assert_eq!(s.goal, Goal::Disabled, "the end state: disabled");
+    assert!(s.disabling_at_standstill);
+    // The application's own quick stop on the same fault changes nothing of that.
+    d.quick_stop();
+    // 5 rad/s at the drive's quick stop (31.4 rad/s²): still in 159 ms.
+    let run = quick_stop_run(&mut d, lost_at, 5.0, 31.4, 1000);
+    let first_off = run.iter().position(|&(cw, _)| cw == 0x0000).unwrap();
+    assert!(
+        run[..first_off].iter().all(|&(cw, _)| cw == 0x0002),
+        "quick stop until then"
+    );
+    // The cycle's TPDO came first: the power goes off on the first speed under 0.05 rad/s.
+    let v_at_off = run[first_off].1;
+    assert!(v_at_off < 0.05, "disabled at {v_at_off} rad/s");
+    assert!(run[first_off - 1].1 >= 0.05);
+    assert!((155..=165).contains(&first_off), "{first_off} ms");
+    let s = d.status();
+    assert_eq!(s.goal, Goal::Disabled);
+    assert!(!s.disabling_at_standstill);
+    // Disabled it stays.
+    tpdo1(&mut d, 0x0250, 0, lost_at + ms(400));
+    assert_eq!(rpdo(&mut d, lost_at + ms(400)).0, 0x0000);
+}
+
+#[test]
+fn a_rolling_drive_that_left_operational_is_disabled_only_at_standstill() {
+    let (mut d, t0) = running();
+    rolling(&mut d, t0, 5.0);
+    // Its watchdog fired (the master's heartbeat late): it quick-stops on its own (0x6007 =
+    // 3) and goes pre-operational (0x1029 = 0): no TPDO for a while.
+    let left_at = t0 + ms(120);
+    d.handle_heartbeat(
+        &Heartbeat {
+            node: drive_node(),
+            state: NmtState::PreOperational,
+        },
+        left_at,
+    );
+    assert_eq!(
+        d.poll_transmit(),
+        Some(CanFrame::data_std(0x000, &[0x01, 1])),
+        "NMT start"
+    );
+    assert!(matches!(
+        d.status().error,
+        Some(DriveError::LeftOperational { .. })
+    ));
+    assert_eq!(d.status().goal, Goal::Disabled);
+    assert!(d.status().disabling_at_standstill);
+    // Without feedback (pre-operational) its speed is unknown: quick stop, not off.
+    for k in 1..=30 {
+        assert_eq!(rpdo(&mut d, left_at + ms(k)).0, 0x0002);
+    }
+    // Operational again, in Quick stop active, 60 ms into its own ramp from 5 rad/s.
+    let back = left_at + ms(30);
+    let run = quick_stop_run(&mut d, back, 5.0 - 31.4 * 0.06, 31.4, 1000);
+    let first_off = run.iter().position(|&(cw, _)| cw == 0x0000).unwrap();
+    assert!(run[..first_off].iter().all(|&(cw, _)| cw == 0x0002));
+    assert!(run[first_off].1 < 0.05 && run[first_off - 1].1 >= 0.05);
+    assert!((95..=105).contains(&first_off), "{first_off} ms");
+    assert!(!d.status().disabling_at_standstill);
+}
+
+#[test]
+fn a_drive_at_standstill_is_disabled_at_once_and_one_without_a_standstill_after_the_timeout() {
+    // At standstill (fresh feedback under 0.05 rad/s): off at the next cycle.
+    let (mut d, t0) = running();
+    rolling(&mut d, t0, 0.02);
+    let lost_at = t0 + ms(110);
+    let raw = d.config().units.wheel_velocity_to_drive(0.02);
+    tpdo1(&mut d, 0x0237, raw, lost_at);
+    d.handle_timeout(lost_at);
+    assert!(!d.status().disabling_at_standstill);
+    assert_eq!(rpdo(&mut d, lost_at).0, 0x0000);
+
+    // Stale feedback says nothing: a quick stop first.
+    let (mut d, t0) = running();
+    rolling(&mut d, t0, 0.0);
+    d.handle_timeout(t0 + ms(110));
+    assert!(d.status().disabling_at_standstill, "feedback 99 ms old");
+
+    // A wheel that does not come to rest (pushed, or a drive that takes no quick stop): off
+    // after the standstill timeout (1 s), not before.
+    let (mut d, t0) = running();
+    rolling(&mut d, t0, 5.0);
+    let lost_at = t0 + ms(110);
+    d.handle_timeout(lost_at);
+    let run = quick_stop_run(&mut d, lost_at, 5.0, 0.0, 2000);
+    assert_eq!(run.len(), 1000, "off at the timeout");
+    assert_eq!(run.last().unwrap().0, 0x0000);
+    assert!(run[..999].iter().all(|&(cw, _)| cw == 0x0002));
+
+    // A drive in Fault is off already: disabled at once. So is one never heard of.
+    let (mut d, t0) = running();
+    rolling(&mut d, t0, 5.0);
+    tpdo1(&mut d, 0x0208, 0, t0 + ms(20));
+    d.handle_timeout(t0 + ms(110));
+    assert!(!d.status().disabling_at_standstill);
+    let (mut d, t0) = running();
+    d.handle_heartbeat(
+        &Heartbeat {
+            node: drive_node(),
+            state: NmtState::Operational,
+        },
+        t0,
+    );
+    d.handle_timeout(t0 + ms(100));
+    assert!(!d.status().disabling_at_standstill);
+}
+
+#[test]
+fn the_application_can_re_enable_during_the_stop_before_the_disable() {
+    let (mut d, t0) = running();
+    rolling(&mut d, t0, 5.0);
+    d.handle_timeout(t0 + ms(110));
+    assert!(d.status().disabling_at_standstill);
+    d.enable();
+    assert!(!d.status().disabling_at_standstill);
+    tpdo1(&mut d, 0x0237, 0, t0 + ms(111));
+    d.set_target(1.0, t0 + ms(111)).unwrap();
+    assert_eq!(rpdo(&mut d, t0 + ms(111)).0, 0x000F);
+}
