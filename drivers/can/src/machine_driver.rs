@@ -465,6 +465,12 @@ mod tests {
     #[test]
     fn a_blocked_runtime_thread_does_not_lose_a_heartbeat_it_has_received() {
         let bus = VirtualBus::new();
+        let rt = tokio::runtime::Builder::new_current_thread()
+            .enable_time()
+            .build()
+            .unwrap();
+        let mut driver =
+            MachineDriver::new(Watcher::new(Duration::from_millis(250)), bus.endpoint());
         let sender_rt = tokio::runtime::Builder::new_current_thread()
             .enable_time()
             .build()
@@ -474,15 +480,16 @@ mod tests {
         let sender = std::thread::spawn(move || {
             sender_rt.block_on(async move { heartbeats(peer, period, 100).await.unwrap() })
         });
-        let rt = tokio::runtime::Builder::new_current_thread()
-            .enable_time()
-            .build()
-            .unwrap();
-        let mut driver =
-            MachineDriver::new(Watcher::new(Duration::from_millis(250)), bus.endpoint());
         rt.block_on(async {
-            let first = tokio::time::timeout(Duration::from_millis(100), driver.next_event()).await;
-            assert!(first.is_err(), "{first:?}");
+            // Until the first heartbeat arms the watch (the sender's thread may start late).
+            for _ in 0..100 {
+                let first =
+                    tokio::time::timeout(Duration::from_millis(20), driver.next_event()).await;
+                assert!(first.is_err(), "{first:?}");
+                if driver.machine().heard >= 1 {
+                    break;
+                }
+            }
             assert!(driver.machine().heard >= 1);
         });
         // The runtime's thread held for 500 ms, twice the timeout.
