@@ -29,9 +29,11 @@
 //! without it, a build in another session took half of the hog's CPU whatever the threads'
 //! niceness, and under such a build the row failed 11 times in 11 (docs/faults.md, "The CPU
 //! hog row"). It is still ignored by default: with that fixed, 43 runs in 51 held under load,
-//! and the others failed on JR3 counter gaps from late SYNCs (being changed in the JR3
-//! driver's pairer) or on stalls of the control thread's CPU below the scheduler (SCHED_FIFO
-//! 80 held off 2 to 100 ms) that this VM shows. Run it with
+//! and the others failed on JR3 counter gaps from late SYNCs (since removed: the JR3 pairer
+//! counts unanswered SYNCs) or on stalls of the control thread's CPU below the scheduler
+//! (SCHED_FIFO 80 held off 2 to 100 ms) that this VM shows; with the pairer fixed, 8 in 10
+//! under light load, the 2 others stopping on stale data with a stop 2 % and 8 % over its
+//! deceleration bound. Run it with
 //! `cargo nextest run -p rollator-tests --test sim_faults --run-ignored all -E 'test(cpu_hog)'`.
 
 use std::path::{Path, PathBuf};
@@ -176,7 +178,7 @@ fn every_fault_of_the_matrix_stops_the_robot_within_its_bounds() {
 }
 
 #[test]
-#[ignore = "real time: JR3 counter gaps from late SYNCs and stalls of the control thread's CPU below the scheduler under load (docs/faults.md, The CPU hog row); run with --run-ignored, as root"]
+#[ignore = "real time, not reliable on this VM: stalls of the control thread's CPU below the scheduler, and stale-data stops that overshoot their deceleration bounds, under load (docs/faults.md, The CPU hog row); run with --run-ignored, as root"]
 fn a_cpu_hog_beside_the_program_leaves_the_robot_armed_or_stops_it_within_bounds() {
     let rows = run_rows(is_cpu_hog, "fault-matrix-hog");
     assert_eq!(rows.len(), 1);
