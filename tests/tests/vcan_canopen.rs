@@ -302,6 +302,7 @@ async fn external_cycle_on_a_second_non_blocking_socket_drives_two_emulated_driv
     config.cycle = CycleSource::External(ExternalCycle {
         writer_timeout: Duration::from_secs(2),
         supervision_timeout: Duration::from_secs(2),
+        ..ExternalCycle::default()
     });
     let master_socket = open(
         &name,

@@ -13,13 +13,14 @@
 //! * whether the drive is running (configured and started: otherwise it gets no RPDO, as while
 //!   it reboots and is reconfigured);
 //! * whether it may move: the application wants it enabled, it is Operation enabled, and its
-//!   TPDO feedback is fresh. Otherwise its target is zero, whatever the control thread asks.
+//!   TPDO feedback is fresh. Otherwise its target goes to zero, whatever the control thread
+//!   asks, at [`crate::ExternalCycle::stop_ramp_rad_s2`] from the last one it sent.
 //!
 //! Each drive's three facts are one atomic word, published by the bus task at each of its
 //! supervision ticks (one per SYNC period) and read by the writer each cycle, so the writer
 //! never sees half of an update. The writer counts its cycles and its failures in atomics that
 //! the bus task and the application read ([`WriterStats`]). Both sides watch each other:
-//! the writer zeroes every target when the bus task's ticks stop
+//! the writer takes every target to zero when the bus task's ticks stop
 //! ([`crate::ExternalCycle::supervision_timeout`], or at once when the bus task is gone), and
 //! the bus task quick-stops the drives over SDO when the writer's cycles stop
 //! ([`crate::ExternalCycle::writer_timeout`]).
@@ -238,6 +239,9 @@ pub(crate) struct CyclicPlan {
     sync_counter: Option<u8>,
     /// Cycles without a supervision tick after which targets are zero.
     supervision_limit: u32,
+    /// How much a target that must go to zero may fall per cycle, wheel rad/s
+    /// ([`ExternalCycle::stop_ramp_rad_s2`] times the period; infinite: at once).
+    stop_step: f64,
     pub(crate) shared: Arc<CycleShared>,
 }
 
@@ -295,6 +299,7 @@ impl CyclicPlan {
             drives,
             sync_counter: config.sync_counter,
             supervision_limit,
+            stop_step: external.stop_ramp_rad_s2 * config.sync_period.as_secs_f64(),
             shared,
         }
     }
@@ -329,12 +334,15 @@ pub enum WriterError {
 /// either side, converted with the drive's units, gear and sign and clamped to its
 /// `max_wheel_speed` as the task-driven cycle does), then [`CyclicWriter::write_cycle`]. A
 /// drive's target goes out only while the bus task allows it to move (see the module docs);
-/// otherwise zero.
+/// otherwise its target goes to zero, at [`ExternalCycle::stop_ramp_rad_s2`] from the last one
+/// sent.
 #[derive(Debug)]
 pub struct CyclicWriter<S> {
     sender: S,
     plan: Arc<CyclicPlan>,
     targets: Box<[f64]>,
+    /// Per drive, the wheel target of its last RPDO (rad/s): where a ramp to zero starts.
+    sent: Box<[f64]>,
     sync: SyncCounter,
     last_supervision: u64,
     unsupervised_cycles: u32,
@@ -348,6 +356,7 @@ impl<S: TrySend> CyclicWriter<S> {
         Ok(CyclicWriter {
             sender,
             targets: vec![0.0; plan.drives.len()].into_boxed_slice(),
+            sent: vec![0.0; plan.drives.len()].into_boxed_slice(),
             sync: SyncCounter::new(plan.sync_counter),
             last_supervision: 0,
             unsupervised_cycles: 0,
@@ -422,17 +431,19 @@ impl<S: TrySend> CyclicWriter<S> {
                 .last_failure
                 .store(kind_code(kind), Ordering::Relaxed);
         }
-        for ((layout, target), word) in plan.drives.iter().zip(&*self.targets).zip(&*shared.drives)
-        {
+        let drives = plan.drives.iter().zip(&*self.targets).zip(&*shared.drives);
+        for (((layout, target), word), sent) in drives.zip(self.sent.iter_mut()) {
             let command = DriveCommand::unpack(word.load(Ordering::Acquire));
             if !command.running {
+                *sent = 0.0;
                 continue;
             }
-            let raw = if command.motion_allowed && supervised {
-                layout.units.wheel_velocity_to_drive(*target)
+            *sent = if command.motion_allowed && supervised {
+                *target
             } else {
-                0
+                toward_zero(*sent, plan.stop_step)
             };
+            let raw = layout.units.wheel_velocity_to_drive(*sent);
             for rpdo in layout.rpdos.iter().flatten() {
                 let frame = rpdo.frame(command.controlword, raw);
                 if let Err(kind) = report.note(self.sender.try_send(&frame)) {
@@ -463,6 +474,15 @@ impl<S: TrySend> CyclicWriter<S> {
     /// The sender, e.g. to read its own counters or, in a test, what it recorded.
     pub fn sender_mut(&mut self) -> &mut S {
         &mut self.sender
+    }
+}
+
+/// `value` moved toward zero by at most `step` (infinite: zero at once).
+fn toward_zero(value: f64, step: f64) -> f64 {
+    if value.abs() <= step {
+        0.0
+    } else {
+        value - step.copysign(value)
     }
 }
 

@@ -14,7 +14,7 @@ use rollator_can::{
 use rollator_canopen::cia402::DriveState;
 use rollator_canopen::{
     BusConfig, BusError, BusHandle, BusStatus, CycleSource, CyclicWriter, DriveConfig, DriveId,
-    DrivePhase, EmcyCode, Goal, NmtState, NodeId, ObjectAddress, WriterState,
+    DrivePhase, EmcyCode, ExternalCycle, Goal, NmtState, NodeId, ObjectAddress, WriterState,
 };
 use rollator_drive_emulator::{DriveEmulator, DriveHandle, DriveParams};
 use tokio::task::JoinHandle;
@@ -87,12 +87,20 @@ struct Rig {
 }
 
 fn rig() -> Rig {
+    rig_with(|_| {})
+}
+
+/// [`rig`] with the external cycle's settings changed by `tune`.
+fn rig_with(tune: impl FnOnce(&mut ExternalCycle)) -> Rig {
     let bus = VirtualBus::with_bitrate(1_000_000);
-    let config = BusConfig::new(vec![
+    let mut config = BusConfig::new(vec![
         DriveConfig::new("left", node(1)),
         DriveConfig::new("right", node(2)).mirrored(),
     ])
     .external_cycle();
+    if let CycleSource::External(external) = &mut config.cycle {
+        tune(external);
+    }
     let drives = config
         .drives
         .iter()
@@ -448,6 +456,47 @@ async fn without_the_bus_task_the_writer_sends_zero_targets() {
         // The master's heartbeat stopped with its task: the drive-side watchdog tripped too.
         assert_eq!(d.power_state(), DriveState::QuickStopActive);
     }
+}
+
+/// In CSV mode a step to zero is the drive's hardest stop: with a stop ramp configured, the
+/// writer that may no longer move the drives takes their targets down at that ramp.
+#[tokio::test(start_paused = true)]
+async fn without_the_bus_task_the_writer_ramps_the_targets_to_zero_at_the_stop_ramp() {
+    // 10 rad/s^2: 3 rad/s takes 300 ms.
+    let rig = rig_with(|external| external.stop_ramp_rad_s2 = 10.0);
+    running(&rig.master).await;
+    rig.master.enable_all().unwrap();
+    enabled(&rig.master).await;
+    rig.control.command(3.0, 3.0);
+    sleep(Duration::from_secs(1)).await;
+    let mut spy = rig.bus.endpoint_with(EndpointOptions {
+        filters: vec![CanFilter::standard_exact(0x201)],
+        ..Default::default()
+    });
+    drain(&mut spy);
+    rig.master_task.abort();
+    sleep(Duration::from_millis(400)).await;
+    let targets = rpdo_targets(&drain(&mut spy), 0x201);
+    // The target of 3 rad/s in drive units, as it went out before; the ramp's step per 1 ms
+    // cycle is 10 rad/s^2 * 1 ms of it.
+    let full = targets[0];
+    assert!(full > 0, "{targets:?}");
+    let step = f64::from(full) * 10.0 * 0.001 / 3.0;
+    assert_eq!(targets.last(), Some(&0), "{targets:?}");
+    for pair in targets.windows(2) {
+        let fall = f64::from(pair[0] - pair[1]);
+        assert!(
+            (-0.5..=step + 1.0).contains(&fall),
+            "a step of {fall} units, the ramp allows {step}: {targets:?}"
+        );
+    }
+    // About 300 ms of ramp (from the bus task's end: the writer sees it gone at once), no
+    // step to zero.
+    let ramping = targets.iter().filter(|t| **t != 0 && **t != full).count();
+    assert!(
+        (280..=310).contains(&ramping),
+        "{ramping} cycles: {targets:?}"
+    );
 }
 
 #[tokio::test(start_paused = true)]

@@ -456,6 +456,11 @@ pub async fn start(config: RobotConfig, platform: Platform) -> Result<RunningRob
             let limit = (period * 20).max(external.writer_timeout);
             external.writer_timeout = limit;
             external.supervision_timeout = limit;
+            // A drive the writer may no longer move (the master's task held off its CPU, the
+            // feedback stale) stops at the controlled stop's deceleration, not by a step to
+            // zero: in CSV mode that is the drive's hardest stop (7.5 m/s² measured).
+            external.stop_ramp_rad_s2 =
+                config.controller.limits.stop_deceleration / config.drives.wheel_radius_m;
         }
         let transport = open(&drive_opener, &drives_if, "the CANopen master", true)?;
         let (bus, task) =

@@ -9,7 +9,7 @@ use crate::drive_config::{DriveConfig, DriveWatchdog};
 use crate::node::NodeId;
 
 /// Who sends SYNC and the RPDOs each cycle.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub enum CycleSource {
     /// The bus task does, on tokio's timer (millisecond resolution). Simple; for tests, tools
     /// and setups without a real-time control thread.
@@ -22,7 +22,7 @@ pub enum CycleSource {
 }
 
 /// How the bus task and an external cyclic writer watch each other.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ExternalCycle {
     /// When the writer has sent no cycle for this long (once it has started), the bus task
     /// declares it stalled and quick-stops every running drive over SDO: a drive in a velocity
@@ -30,9 +30,16 @@ pub struct ExternalCycle {
     /// application enables them again.
     pub writer_timeout: Duration,
     /// When the bus task has not run its supervision for this long (it checks the feedback
-    /// every cycle), the writer sends zero targets: the decision that a drive may move must be
-    /// fresh.
+    /// every cycle), the writer takes the targets to zero: the decision that a drive may move
+    /// must be fresh.
     pub supervision_timeout: Duration,
+    /// The wheel deceleration, rad/s², at which the writer takes a drive's target to zero when
+    /// the drive may not move (no fresh supervision, the bus task gone, its feedback stale),
+    /// from the last target it sent. In cyclic synchronous velocity mode the drive follows
+    /// each target as hard as its current limit allows: a step to zero is its hardest stop,
+    /// on a wheel a user walks behind. Infinite (the default): a step, for a drive that ramps
+    /// on its own (profile velocity) or a setup without a stop deceleration of its own.
+    pub stop_ramp_rad_s2: f64,
 }
 
 impl Default for ExternalCycle {
@@ -41,6 +48,7 @@ impl Default for ExternalCycle {
         ExternalCycle {
             writer_timeout: Duration::from_millis(20),
             supervision_timeout: Duration::from_millis(20),
+            stop_ramp_rad_s2: f64::INFINITY,
         }
     }
 }
@@ -144,6 +152,11 @@ impl BusConfig {
             if e.supervision_timeout <= self.sync_period {
                 return Err(BusConfigError::Invalid(
                     "cycle.supervision_timeout must exceed sync_period",
+                ));
+            }
+            if e.stop_ramp_rad_s2.is_nan() || e.stop_ramp_rad_s2 <= 0.0 {
+                return Err(BusConfigError::Invalid(
+                    "cycle.stop_ramp_rad_s2 must be above zero (infinite: a step)",
                 ));
             }
         }
