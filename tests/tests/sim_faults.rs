@@ -20,24 +20,20 @@
 //!
 //! The CPU hog (`24-host-cpu-hog.toml`) has a test of its own: it runs in real time (a hog
 //! takes no virtual time), the emulated devices and the world on a runtime of their own at
-//! SCHED_FIFO 70 away from the hog's CPU, the program beside the hog with its control thread
-//! at SCHED_FIFO 80. A hog at normal priority needs no stop: the robot must stay armed, keep
-//! the band, and the control thread must never miss `safety.max_consecutive_overruns` (3)
+//! SCHED_FIFO 70 away from the hog's CPU, the program beside the hog as `rollator run` makes
+//! it: its asynchronous side at `async_runtime.priority` (SCHED_FIFO 40), its control thread at
+//! SCHED_FIFO 80. A hog at normal priority needs no stop: the robot must stay armed, keep the
+//! band, and the control thread must never miss `safety.max_consecutive_overruns` (3)
 //! deadlines in a row; were it to stop, the stop is held to the bounds of every other row.
-//! It needs SCHED_FIFO (root, as CI runs): without, it fails saying so. The run puts this
-//! process's scheduler autogroup at the program's niceness (`rollator_world::host::AutogroupNice`):
-//! without it, a build in another session took half of the hog's CPU whatever the threads'
-//! niceness, and under such a build the row failed 11 times in 11 (docs/faults.md, "The CPU
-//! hog row"). It is still ignored by default: with that fixed, 43 runs in 51 held under load,
-//! and the others failed on JR3 counter gaps from late SYNCs (since removed: the JR3 pairer
-//! counts unanswered SYNCs) or on stalls of the control thread's CPU below the scheduler
-//! (SCHED_FIFO 80 held off 2 to 100 ms) that this VM shows; with the pairer fixed, 8 in 10
-//! under light load, the 2 others stopping on stale data with a stop 2 % and 8 % over its
-//! deceleration bound. Run it with
-//! `cargo nextest run -p rollator-tests --test sim_faults --run-ignored all -E 'test(cpu_hog)'`.
+//! It needs SCHED_FIFO (root, as CI runs): without, it fails saying so. Under nextest it takes
+//! every test slot (`.config/nextest.toml`), so that no other test runs beside it. Before the
+//! asynchronous side ran at SCHED_FIFO, it shared the hog's CPU at its weight and stopped the
+//! robot on stale feedback in about 1 run in 5 (docs/faults.md, "The CPU hog row").
 
 use std::path::{Path, PathBuf};
 
+use rollator_robot::AsyncRuntime;
+use rollator_robot::async_runtime::AsyncScheduling;
 use rollator_sim::FaultKind;
 use rollator_world::matrix::{self, FaultRow};
 
@@ -162,6 +158,15 @@ fn host_problems(kind: &FaultKind, row: &FaultRow, cycles_lost: u64) -> Vec<Stri
         (Some(host), true) if host.during.cycles == 0 => {
             problems.push("no control cycle during the hog".to_string())
         }
+        (Some(host), true)
+            if host.program_scheduling
+                != AsyncScheduling::Fifo(AsyncRuntime::default().priority) =>
+        {
+            problems.push(format!(
+                "the program's asynchronous side ran {:?}, not as rollator run runs it",
+                host.program_scheduling
+            ))
+        }
         (Some(_), false) => problems.push("host figures on a fault that is no hog".to_string()),
         _ => {}
     }
@@ -178,7 +183,6 @@ fn every_fault_of_the_matrix_stops_the_robot_within_its_bounds() {
 }
 
 #[test]
-#[ignore = "real time, not reliable on this VM: stalls of the control thread's CPU below the scheduler, and stale-data stops that overshoot their deceleration bounds, under load (docs/faults.md, The CPU hog row); run with --run-ignored, as root"]
 fn a_cpu_hog_beside_the_program_leaves_the_robot_armed_or_stops_it_within_bounds() {
     let rows = run_rows(is_cpu_hog, "fault-matrix-hog");
     assert_eq!(rows.len(), 1);

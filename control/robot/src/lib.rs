@@ -90,6 +90,7 @@
 
 #![warn(missing_docs)]
 
+pub mod async_runtime;
 mod config;
 pub mod convert;
 mod safety;
@@ -97,9 +98,9 @@ mod status;
 mod summary;
 
 pub use config::{
-    AfterStop, Buses, CanBus, ConfigError, ConfigSummary, ControlThread, Diagnostics, Drive,
-    Drives, FEET_REGION_MARGIN_M, FlightRecorderConfig, Jr3Mode, Jr3Sensor, Jr3Sensors, Laser,
-    LaserModel, LaserMount, LogFormat, REFERENCE_FEET_TIMEOUT_S, REFERENCE_OVERRIDES,
+    AfterStop, AsyncRuntime, Buses, CanBus, ConfigError, ConfigSummary, ControlThread, Diagnostics,
+    Drive, Drives, FEET_REGION_MARGIN_M, FlightRecorderConfig, Jr3Mode, Jr3Sensor, Jr3Sensors,
+    Laser, LaserModel, LaserMount, LogFormat, REFERENCE_FEET_TIMEOUT_S, REFERENCE_OVERRIDES,
     REQUIRED_KEYS, RobotConfig, SafetyLimits, StatusSocket, Transport, UNSET_BY_DEFAULT,
     VelocityMode, VelocityUnit, defaults_toml,
 };

@@ -51,15 +51,17 @@ pub fn run(args: RunArgs) -> ExitCode {
         eprintln!("error: {}", error_chain(&error));
         return ExitCode::from(2);
     }
-    let runtime = match tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .thread_name("rollator-async")
-        .enable_all()
-        .build()
-    {
-        Ok(runtime) => runtime,
+    let runtime = match rollator_robot::async_runtime::build_async_runtime(
+        &config,
+        "rollator-async",
+        || {},
+    ) {
+        Ok(made) => {
+            tracing::info!(scheduling = ?made.scheduling, threads = config.async_runtime.worker_threads, "asynchronous side's runtime");
+            made.runtime
+        }
         Err(error) => {
-            tracing::error!(error = %error, "cannot start the async runtime");
+            tracing::error!(error = %error_chain(&error), "cannot start the asynchronous side");
             return ExitCode::FAILURE;
         }
     };

@@ -143,7 +143,10 @@ pub use diagnostics::{
 pub use error::RuntimeError;
 pub use exchange::{Latest, Publisher, RingConsumer};
 pub use replay::{CycleReplay, ReplayMismatch, ReplayedCycle, same_report};
-pub use rt::{RealtimeConfig, RealtimeRefusal, RealtimeStatus, RealtimeStep};
+pub use rt::{
+    RealtimeConfig, RealtimeRefusal, RealtimeStatus, RealtimeStep, set_current_thread_fifo,
+    set_current_thread_other,
+};
 pub use samples::{
     CycleRecord, CycleReport, FeetSample, HandleSample, OdometrySample, ResetPoint, StaleInputs,
     WheelCommand,

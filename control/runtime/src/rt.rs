@@ -19,6 +19,31 @@ use nix::unistd::{Pid, SysconfVar, sysconf};
 
 use crate::error::RuntimeError;
 
+/// Puts the calling thread at `SCHED_FIFO` `priority` (threads it creates inherit it).
+pub fn set_current_thread_fifo(priority: i32) -> std::io::Result<()> {
+    set_current_thread_policy(libc::SCHED_FIFO, priority)
+}
+
+/// Puts the calling thread back at `SCHED_OTHER`: a thread inherits its creator's policy, so
+/// one made by a `SCHED_FIFO` thread is real-time too unless it resets itself.
+pub fn set_current_thread_other() -> std::io::Result<()> {
+    set_current_thread_policy(libc::SCHED_OTHER, 0)
+}
+
+fn set_current_thread_policy(policy: libc::c_int, priority: i32) -> std::io::Result<()> {
+    let param = libc::sched_param {
+        sched_priority: priority,
+    };
+    // SAFETY: pthread_self is the calling thread; `param` outlives the call. nix has no
+    // wrapper for pthread_setschedparam.
+    let rc = unsafe { libc::pthread_setschedparam(libc::pthread_self(), policy, &param) };
+    if rc != 0 {
+        // pthread functions return the error number instead of setting errno.
+        return Err(std::io::Error::from_raw_os_error(rc));
+    }
+    Ok(())
+}
+
 /// The kernel's PM QoS interface: while a process holds it open with a value written, no CPU
 /// enters an idle state whose exit latency exceeds that many microseconds.
 const CPU_DMA_LATENCY: &str = "/dev/cpu_dma_latency";

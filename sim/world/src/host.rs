@@ -8,20 +8,26 @@
 //! runtime of their own ([`HostSetup::hardware`]): its threads pinned away from the hog's CPUs
 //! (when there is a CPU left) and at SCHED_FIFO [`HARDWARE_PRIORITY`], below the control
 //! thread's, so neither the hog nor other processes on the machine starve them. The program's
-//! async side runs on a second runtime ([`HostSetup::program`]), SCHED_OTHER, on the hog's
-//! CPUs, competing with the hog as on the robot.
+//! async side runs on a second runtime ([`HostSetup::program`]) on the hog's CPUs, made as
+//! `rollator run` makes it (`async_runtime`: SCHED_FIFO 40 by default, or SCHED_OTHER), beside
+//! the hog as on the robot.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
+use rollator_robot::RobotConfig;
+use rollator_robot::async_runtime::{AsyncRuntimeError, AsyncScheduling, build_async_runtime};
+use rollator_runtime::{set_current_thread_fifo, set_current_thread_other};
+
 /// SCHED_FIFO priority of the emulated hardware's and the world's threads: below the control
 /// thread's (`control_thread.priority`, 80 by default), above everything else.
 pub const HARDWARE_PRIORITY: i32 = 70;
 
-/// Niceness of the program's threads and of a SCHED_OTHER hog's: both alike, so the hog and
-/// the program's async side share their CPU as two normal-priority programs on the robot do,
+/// Niceness of a SCHED_OTHER hog's threads, and of the program's when its asynchronous side
+/// runs at SCHED_OTHER (`async_runtime.priority = 0`): both alike, so the hog and the
+/// program's async side share their CPU as two normal-priority programs on the robot do,
 /// while whatever else runs on this machine (a build, other tests), which the robot does not
 /// have, weighs a tenth of them (nice 0 against -10) and cannot starve the program on its own.
 pub const PROGRAM_NICE: i32 = -10;
@@ -130,32 +136,6 @@ pub fn pin_current_thread(cpus: &[usize]) -> std::io::Result<()> {
     Ok(())
 }
 
-/// Puts the calling thread at SCHED_FIFO `priority`.
-pub fn set_current_thread_fifo(priority: i32) -> std::io::Result<()> {
-    let param = libc::sched_param {
-        sched_priority: priority,
-    };
-    // SAFETY: pthread_self is the calling thread; param outlives the call.
-    let rc = unsafe { libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_FIFO, &param) };
-    if rc != 0 {
-        return Err(std::io::Error::from_raw_os_error(rc));
-    }
-    Ok(())
-}
-
-/// Puts the calling thread at SCHED_OTHER (a thread inherits its creator's policy: one
-/// made by a SCHED_FIFO thread would be real-time too).
-pub fn set_current_thread_other() -> std::io::Result<()> {
-    let param = libc::sched_param { sched_priority: 0 };
-    // SAFETY: pthread_self is the calling thread; param outlives the call.
-    let rc =
-        unsafe { libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_OTHER, &param) };
-    if rc != 0 {
-        return Err(std::io::Error::from_raw_os_error(rc));
-    }
-    Ok(())
-}
-
 /// Sets the calling thread's niceness (Linux: per thread).
 pub fn set_current_thread_nice(nice: i32) -> std::io::Result<()> {
     // SAFETY: gettid has no preconditions; setpriority on this thread's id.
@@ -192,6 +172,9 @@ pub enum HostError {
         #[source]
         source: std::io::Error,
     },
+    /// The program's runtime could not be made as its configuration says.
+    #[error("the program's runtime: {0}")]
+    ProgramRuntime(#[source] AsyncRuntimeError),
     /// A runtime could not be built.
     #[error("cannot make the {which} runtime: {source}")]
     Runtime {
@@ -219,8 +202,10 @@ pub struct HostSetup {
     /// The emulated devices, the world and the run's own loop: SCHED_FIFO
     /// [`HARDWARE_PRIORITY`], on the CPUs the hog leaves free (every CPU if it leaves none).
     pub hardware: tokio::runtime::Runtime,
-    /// The program's tasks: SCHED_OTHER, on the hog's CPUs.
+    /// The program's tasks, on the hog's CPUs, scheduled as `async_runtime` says.
     pub program: tokio::runtime::Runtime,
+    /// How the program's runtime threads are scheduled.
+    pub program_scheduling: AsyncScheduling,
     /// The hog's (and the program's) CPUs; empty: every CPU.
     pub hog_cpus: Vec<usize>,
     /// The CPUs of [`HostSetup::hardware`]; empty: every CPU.
@@ -246,9 +231,10 @@ fn two_thread_runtime(
 }
 
 impl HostSetup {
-    /// Makes both runtimes, after checking that SCHED_FIFO is permitted (it is refused with
-    /// [`HostError::NoRealtime`], never silently run without).
-    pub fn new(hog_cpus: Vec<usize>) -> Result<HostSetup, HostError> {
+    /// Makes both runtimes, the program's as `program` (its configuration) says, after
+    /// checking that SCHED_FIFO is permitted (it is refused with [`HostError::NoRealtime`],
+    /// never silently run without).
+    pub fn new(hog_cpus: Vec<usize>, program: &RobotConfig) -> Result<HostSetup, HostError> {
         // A trial on a thread of its own: the caller's scheduling stays as it is.
         std::thread::spawn(|| set_current_thread_fifo(HARDWARE_PRIORITY))
             .join()
@@ -273,21 +259,25 @@ impl HostSetup {
             }
         })?;
         let on_hog = hog_cpus.clone();
-        let program = two_thread_runtime("sim-program", "program's", move || {
-            if let Err(error) = pin_current_thread(&on_hog)
-                .and_then(|()| set_current_thread_other())
-                .and_then(|()| set_current_thread_nice(PROGRAM_NICE))
-            {
+        let at_sched_other = program.async_runtime.priority == 0;
+        let made = build_async_runtime(program, "sim-program", move || {
+            let niceness = || match at_sched_other {
+                true => set_current_thread_nice(PROGRAM_NICE),
+                false => Ok(()),
+            };
+            if let Err(error) = pin_current_thread(&on_hog).and_then(|()| niceness()) {
                 tracing::warn!(%error, "the program's thread is not pinned to the hog's CPU");
             }
-        })?;
+        })
+        .map_err(HostError::ProgramRuntime)?;
         let autogroup = AutogroupNice::set(PROGRAM_NICE).unwrap_or_else(|error| {
             tracing::warn!(%error, "the run's autogroup is not at the program's niceness: other sessions on this machine weigh as much as the whole run");
             None
         });
         Ok(HostSetup {
             hardware,
-            program,
+            program: made.runtime,
+            program_scheduling: made.scheduling,
             hog_cpus,
             hardware_cpus,
             autogroup,

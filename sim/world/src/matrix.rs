@@ -40,6 +40,7 @@
 use std::path::Path;
 use std::time::{Duration, Instant};
 
+use rollator_robot::async_runtime::AsyncScheduling;
 use rollator_robot::recorder::RecordingKind;
 use rollator_robot::{Recording, RobotConfig, SafetyState, StopKind};
 use rollator_sim::FaultKind;
@@ -223,6 +224,8 @@ pub struct HostFigures {
     pub hardware_cpus: Vec<usize>,
     /// The control thread's CPU and SCHED_FIFO priority.
     pub control_thread: (Option<usize>, i32),
+    /// How the program's asynchronous side was scheduled.
+    pub program_scheduling: rollator_robot::async_runtime::AsyncScheduling,
     /// A hog thread that could not be pinned or prioritised.
     pub hog_error: Option<String>,
     /// Both drives still in *Operation enabled* at the scenario's end (not stopped by their
@@ -244,6 +247,7 @@ impl HostFigures {
             hog_cpus: host.hog_cpus.clone(),
             hardware_cpus: host.hardware_cpus.clone(),
             control_thread: host.control_thread,
+            program_scheduling: host.program_scheduling,
             hog_error: host.hog_error.clone(),
             drives_enabled_at_end: record
                 .drive_states
@@ -292,7 +296,7 @@ impl HostFigures {
             }
         };
         format!(
-            "control thread (SCHED_FIFO {}, {}) during the hog: {}; the {:.0} ms before: {}; hog: {:.2} s CPU on {}, program's tasks there too; devices and world on {} at SCHED_FIFO {}",
+            "control thread (SCHED_FIFO {}, {}) during the hog: {}; the {:.0} ms before: {}; hog: {:.2} s CPU on {}, program's tasks there too ({}); devices and world on {} at SCHED_FIFO {}",
             self.control_thread.1,
             self.control_thread
                 .0
@@ -302,6 +306,12 @@ impl HostFigures {
             self.before.text(),
             self.hog_cpu.as_secs_f64(),
             cpus(&self.hog_cpus),
+            match self.program_scheduling {
+                AsyncScheduling::Fifo(priority) => format!("SCHED_FIFO {priority}"),
+                AsyncScheduling::Other => "SCHED_OTHER".to_string(),
+                AsyncScheduling::RefusedFifo(priority) =>
+                    format!("SCHED_OTHER, SCHED_FIFO {priority} refused"),
+            },
             cpus(&self.hardware_cpus),
             crate::host::HARDWARE_PRIORITY
         )

@@ -259,6 +259,8 @@ pub struct HostRecord {
     pub hog_cpu: std::time::Duration,
     /// The control thread's CPU and SCHED_FIFO priority.
     pub control_thread: (Option<usize>, i32),
+    /// How the program's asynchronous side was scheduled.
+    pub program_scheduling: rollator_robot::async_runtime::AsyncScheduling,
 }
 
 impl RunRecord {

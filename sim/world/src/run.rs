@@ -200,6 +200,7 @@ struct HostContext {
     program: tokio::runtime::Handle,
     hog_cpus: Vec<usize>,
     hardware_cpus: Vec<usize>,
+    program_scheduling: rollator_robot::async_runtime::AsyncScheduling,
 }
 
 /// Whether the scenario has a CPU hog (it then runs in real time, see the module docs).
@@ -504,6 +505,7 @@ async fn run_on(
             hog_error: injector.hog_error.clone(),
             hog_cpu: injector.hog_cpu,
             control_thread: (config.control_thread.cpu, config.control_thread.priority),
+            program_scheduling: h.program_scheduling,
         }),
         recordings: recordings
             .map(|r| r.borrow().written.clone())
@@ -538,14 +540,15 @@ pub fn run_blocking(
             rollator_sim::FaultKind::CpuHog { cpu, .. } => cpu,
             _ => None,
         });
-        let setup = crate::host::HostSetup::new(crate::host::hog_cpus(
-            cpu,
-            base.config.control_thread.cpu,
-        )?)?;
+        let setup = crate::host::HostSetup::new(
+            crate::host::hog_cpus(cpu, base.config.control_thread.cpu)?,
+            &base.config,
+        )?;
         let context = HostContext {
             program: setup.program.handle().clone(),
             hog_cpus: setup.hog_cpus.clone(),
             hardware_cpus: setup.hardware_cpus.clone(),
+            program_scheduling: setup.program_scheduling,
         };
         let (scenario, base, options) = (scenario.clone(), base.clone(), options.clone());
         // The run's own loop (injection, the records) is on a worker of the hardware's

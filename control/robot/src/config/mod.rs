@@ -132,6 +132,9 @@ pub struct RobotConfig {
     /// The hard-deadline control thread.
     #[serde(default)]
     pub control_thread: ControlThread,
+    /// The runtime of the program's asynchronous side (drivers, master, safety monitor).
+    #[serde(default)]
+    pub async_runtime: AsyncRuntime,
     /// The safety monitor's limits: arming, stopping, and each fault's detection bound.
     #[serde(default)]
     pub safety: SafetyLimits,
@@ -241,6 +244,7 @@ impl RobotConfig {
             feet: FeetTrackerConfig::default(),
             controller: ControllerConfig::default(),
             control_thread: ControlThread::default(),
+            async_runtime: AsyncRuntime::default(),
             safety: SafetyLimits::default(),
             diagnostics: Diagnostics::default(),
             status: StatusSocket::default(),
@@ -615,8 +619,8 @@ pub struct ControlThread {
     pub cpu: Option<usize>,
     /// `mlockall` so that no page fault reaches the cycle. Default true.
     pub lock_memory: bool,
-    /// Run at normal priority when the system refuses real-time setup (simulator, tests); the
-    /// robot must not. Default false.
+    /// Run at normal priority when the system refuses real-time setup (simulator, tests): this
+    /// thread's, and `async_runtime.priority`'s; the robot must not. Default false.
     pub allow_non_realtime: bool,
 }
 
@@ -628,6 +632,35 @@ impl Default for ControlThread {
             cpu: None,
             lock_memory: true,
             allow_non_realtime: false,
+        }
+    }
+}
+
+/// The runtime of the program's asynchronous side: the CANopen master with its heartbeat and
+/// feedback handling, the JR3 and SCIP drivers, the bridges to the control thread, the safety
+/// monitor, the flight recorder and the status socket.
+///
+/// Its feedback paths have detection bounds of 20 ms (`drives.*.feedback_timeout_ms`,
+/// `safety.jr3_stale_ms`): at `SCHED_OTHER` any busy process beside it can hold it off its CPU
+/// that long and stop the robot (the simulator's CPU hog row, `docs/faults.md`), so on the
+/// robot its threads run at `SCHED_FIFO`, below the control thread and the kernel's threaded
+/// interrupt handlers (50) that bring it its frames.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AsyncRuntime {
+    /// `SCHED_FIFO` priority of its threads, 1..=99 and below `control_thread.priority`; 0:
+    /// `SCHED_OTHER`. Default 40. Refused by the system: a start-up error, unless
+    /// `control_thread.allow_non_realtime` (then it runs at `SCHED_OTHER`, with a warning).
+    pub priority: i32,
+    /// Worker threads, 1..=64. Default 2.
+    pub worker_threads: usize,
+}
+
+impl Default for AsyncRuntime {
+    fn default() -> Self {
+        AsyncRuntime {
+            priority: 40,
+            worker_threads: 2,
         }
     }
 }

@@ -429,6 +429,32 @@ impl RobotConfig {
             ));
         }
 
+        let a = &self.async_runtime;
+        if !(0..=99).contains(&a.priority) {
+            return Err(KeyError::new(
+                "async_runtime.priority",
+                format!(
+                    "{} is neither a SCHED_FIFO priority (1..=99) nor 0 (SCHED_OTHER)",
+                    a.priority
+                ),
+            ));
+        }
+        if a.priority >= t.priority {
+            return Err(KeyError::new(
+                "async_runtime.priority",
+                format!(
+                    "{} is not below control_thread.priority ({}): the asynchronous side would hold the control thread off its CPU",
+                    a.priority, t.priority
+                ),
+            ));
+        }
+        if !(1..=64).contains(&a.worker_threads) {
+            return Err(KeyError::new(
+                "async_runtime.worker_threads",
+                format!("{} is outside 1..=64", a.worker_threads),
+            ));
+        }
+
         self.buses.drives.check("buses.drives")?;
         self.buses.sensors.check("buses.sensors")?;
         let shared = self.buses.drives.same_bus(&self.buses.sensors);

@@ -638,6 +638,11 @@ async fn write_capture(
     let keep = shared.settings.keep;
     let shared_for_dir = Arc::clone(shared);
     let joined = tokio::task::spawn_blocking(move || {
+        // The blocking pool's threads share the asynchronous side's SCHED_FIFO priority;
+        // formatting and writing seconds of traffic at it would hold the drivers off a CPU.
+        if let Err(error) = rollator_runtime::set_current_thread_other() {
+            tracing::debug!(%error, "the recording's thread stays at its priority");
+        }
         let directory = shared_for_dir.directory(&*storage);
         let result = files::write(&*storage, &directory, &capture, keep);
         (result, capture)
