@@ -178,6 +178,11 @@ fn bad_files_are_refused_naming_the_key() {
         // The tracker's region against the band: a user held at d_min stays in it.
         (&[Set("feet.region_of_interest.x_max_m", "-0.1")], "feet.region_of_interest.x_max_m", "at least -0.050 m"),
         (&[Set("controller.distance.d_min", "0.05")], "feet.region_of_interest.x_max_m", "controller.distance.d_min = 0.05 m"),
+        // The asynchronous side's runtime.
+        (&[Set("async_runtime.priority", "80")], "async_runtime.priority", "not below control_thread.priority (80)"),
+        (&[Set("async_runtime.priority", "-1")], "async_runtime.priority", "nor 0 (SCHED_OTHER)"),
+        (&[Set("async_runtime.worker_threads", "0")], "async_runtime.worker_threads", "1..=64"),
+        (&[Set("async_runtime.policy", "\"fifo\"")], "async_runtime.policy", "unknown key"),
         // Laser.
         (&[Set("laser.model", "\"lms\"")], "laser.model", "unknown variant"),
         (&[Set("laser.steps", "[0, 725]")], "laser.steps", "URG-04LX"),
