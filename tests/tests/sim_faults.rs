@@ -3,7 +3,8 @@
 //! the in-process bus in virtual time. Each row is held to its stated bounds
 //! (`rollator_world::matrix`): detection within the configured bound plus 10 ms, standstill
 //! within the detection (or the drive's own watchdog) plus the stop's ramp plus 250 ms, no
-//! deceleration above the stop's own (a quick stop: the drives' ramp plus 2.5 %), no band
+//! deceleration above the stop's own (a quick stop: the robot's `drives.quick_stop_mps2`, which
+//! the program writes the drives' ramp below; without one, the drives' ramp plus 2.5 %), no band
 //! violation above 20 mm, and a flight recording of the stop with nothing lost that covers it.
 //!
 //! Where a fault leaves a drive unpowered (its fault state, a reboot, the master's disabling

@@ -92,7 +92,10 @@ fn drive_config(name: &str, drive: &Drive, config: &RobotConfig) -> Result<Drive
     };
     d.quick_stop_option = drive.quick_stop_option;
     d.abort_connection_option = drive.abort_connection_option;
-    d.quick_stop_deceleration = drive.quick_stop_deceleration;
+    d.quick_stop_deceleration = match config.drives.quick_stop_mps2 {
+        Some(bound) => Some(quick_stop_ramp(bound, config, &d.units)),
+        None => drive.quick_stop_deceleration,
+    };
     d.heartbeat_period = Duration::from_millis(drive.heartbeat_period_ms);
     d.heartbeat_timeout = Duration::from_millis(drive.heartbeat_timeout_ms);
     d.boot_timeout = Duration::from_millis(drive.boot_timeout_ms);
@@ -107,6 +110,16 @@ fn drive_config(name: &str, drive: &Drive, config: &RobotConfig) -> Result<Drive
         retries: 2,
     };
     Ok(d)
+}
+
+/// 0x6085 (drive velocity units per second) for a robot quick stop bound of `bound_mps2` at
+/// the rim: `drives.quick_stop_tracking_margin` below it.
+pub fn quick_stop_ramp(bound_mps2: f64, config: &RobotConfig, units: &DriveUnits) -> u32 {
+    let wheel_rad_s2 = bound_mps2 * (1.0 - config.drives.quick_stop_tracking_margin)
+        / config.drives.wheel_radius_m;
+    (wheel_rad_s2 * units.velocity_scale().abs())
+        .round()
+        .clamp(1.0, f64::from(u32::MAX)) as u32
 }
 
 /// The CANopen bus of the two drives: master, SYNC at the control period, both drives.
@@ -389,7 +402,9 @@ pub fn jr3_health(
         zeroed,
         last_sample: sample.map(|s| s.received_at),
         saturated: sample.is_some_and(|s| s.saturation.any_saturated()),
-        counter_gaps: pairing.missed_pairs + pairing.counter_mismatches,
+        // A pair dropped as a FORCES/MOMENTS mismatch leaves its SYNC (or its counter step)
+        // unanswered: `missed_pairs` has it already.
+        counter_gaps: pairing.missed_pairs,
         vertical_force_n,
     }
 }
@@ -472,10 +487,35 @@ mod tests {
             ..Default::default()
         };
         let j = jr3_health(None, true, stats, -25.0);
+        // The 2 mismatched pairs are among the 3 missed: counted once.
         assert_eq!(
             (j.counter_gaps, j.last_sample, j.saturated),
-            (5, None, false)
+            (3, None, false)
         );
+    }
+
+    #[test]
+    fn the_quick_stop_bound_sets_both_drives_0x6085_below_it() {
+        let mut config = RobotConfig::example();
+        let bus = drive_bus_config(&config);
+        // 3.0 m/s^2 less 3 % on a 0.1 m wheel: 29.1 rad/s^2; 2000 counts x 30 / 2 pi per
+        // wheel rad/s (the mirrored drive's sign does not make it negative).
+        let expected = (29.1_f64 * 2000.0 * 30.0 / std::f64::consts::TAU).round() as u32;
+        assert_eq!(expected, 277_885);
+        for drive in &bus.drives {
+            assert_eq!(
+                drive.quick_stop_deceleration,
+                Some(expected),
+                "{}",
+                drive.name
+            );
+        }
+        // Without a bound, a drive keeps its own (or the one configured for it).
+        config.drives.quick_stop_mps2 = None;
+        config.drives.left.quick_stop_deceleration = Some(100_000);
+        let bus = drive_bus_config(&config);
+        assert_eq!(bus.drives[0].quick_stop_deceleration, Some(100_000));
+        assert_eq!(bus.drives[1].quick_stop_deceleration, None);
     }
 
     #[test]

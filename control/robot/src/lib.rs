@@ -101,8 +101,8 @@ pub use config::{
     AfterStop, AsyncRuntime, Buses, CanBus, ConfigError, ConfigSummary, ControlThread, Diagnostics,
     Drive, Drives, FEET_REGION_MARGIN_M, FlightRecorderConfig, Jr3Mode, Jr3Sensor, Jr3Sensors,
     Laser, LaserModel, LaserMount, LogFormat, REFERENCE_FEET_TIMEOUT_S, REFERENCE_OVERRIDES,
-    REQUIRED_KEYS, RobotConfig, SafetyLimits, StatusSocket, Transport, UNSET_BY_DEFAULT,
-    VelocityMode, VelocityUnit, defaults_toml,
+    REFERENCE_QUICK_STOP_MPS2, REQUIRED_KEYS, RobotConfig, SafetyLimits, StatusSocket, Transport,
+    UNSET_BY_DEFAULT, VelocityMode, VelocityUnit, defaults_toml,
 };
 pub use safety::{
     ArmingReadiness, Bus, BusHealth, BusState, ClearRefused, ControlRequest, ControlThreadHealth,

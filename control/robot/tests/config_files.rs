@@ -178,6 +178,10 @@ fn bad_files_are_refused_naming_the_key() {
         // The tracker's region against the band: a user held at d_min stays in it.
         (&[Set("feet.region_of_interest.x_max_m", "-0.1")], "feet.region_of_interest.x_max_m", "at least -0.050 m"),
         (&[Set("controller.distance.d_min", "0.05")], "feet.region_of_interest.x_max_m", "controller.distance.d_min = 0.05 m"),
+        // The quick stop's bound, which sets the drives' 0x6085.
+        (&[Set("drives.quick_stop_mps2", "0.0")], "drives.quick_stop_mps2", "(0, 20] m/s^2"),
+        (&[Set("drives.left.quick_stop_deceleration", "100000")], "drives.left.quick_stop_deceleration", "keep one of them"),
+        (&[Set("drives.quick_stop_tracking_margin", "0.5")], "drives.quick_stop_tracking_margin", "0..0.5"),
         // The asynchronous side's runtime.
         (&[Set("async_runtime.priority", "80")], "async_runtime.priority", "not below control_thread.priority (80)"),
         (&[Set("async_runtime.priority", "-1")], "async_runtime.priority", "nor 0 (SCHED_OTHER)"),

@@ -15,7 +15,8 @@
 //!   moved after it, to the end of the run, bound [`MAX_DRIFT_AFTER_STANDSTILL_M`] (a drive
 //!   in its fault state has its power stage off: its holding brake keeps the wheel);
 //! * **deceleration**: the largest slowing of the robot over any [`DECELERATION_WINDOW`]
-//!   from the injection on; bound: the stop's deceleration (for a quick stop plus
+//!   from the injection on; bound: the stop's deceleration (for a quick stop
+//!   `drives.quick_stop_mps2`, or without one the drives' 0x6085 plus
 //!   [`QUICK_STOP_DECELERATION_MARGIN`]);
 //! * **band violation**: the largest distance of the user's feet outside
 //!   `[d_min, d_max]` from the injection to the end of the run; bound [`MAX_VIOLATION_M`];
@@ -61,8 +62,9 @@ pub const STANDSTILL_MARGIN: Duration = Duration::from_millis(250);
 /// The window the deceleration is measured over: long enough that the velocity loop's
 /// millisecond ripple does not count as deceleration, short enough for the shortest stop.
 pub const DECELERATION_WINDOW: Duration = Duration::from_millis(20);
-/// The deceleration bound's margin for a quick stop, a fraction of the drives' own ramp
-/// (0x6085): the drive's velocity integrator still holds the current that was accelerating the
+/// The deceleration bound's margin for a quick stop at the drives' own ramp (0x6085), when
+/// the robot states no bound of its own (`drives.quick_stop_mps2`, which the program writes
+/// 0x6085 below, and which then is the bound without a margin): the drive's velocity integrator still holds the current that was accelerating the
 /// wheel when the quick stop came, and gives it back during the ramp (1.6 % to 1.9 % measured;
 /// the emulated drive feeds its ramps' acceleration forward, so a steady wheel follows the ramp
 /// within 0.4 %). A controlled stop has no margin: the control thread paces its ramp by the
@@ -108,8 +110,13 @@ pub struct FaultRow {
     pub speed_at_detection_mps: f64,
     /// The largest deceleration after the injection, m/s^2.
     pub max_deceleration_mps2: f64,
-    /// The stop's deceleration (its bound without the margin), m/s^2.
+    /// The stop's deceleration bound without the margin, m/s^2: a controlled stop's
+    /// `controller.limits.stop_deceleration`; a quick stop's `drives.quick_stop_mps2`, or
+    /// without one the drives' own 0x6085.
     pub deceleration_bound_mps2: f64,
+    /// The margin on that bound, a fraction: [`QUICK_STOP_DECELERATION_MARGIN`] for a quick
+    /// stop at the drives' own 0x6085 (no bound of the robot's), else 0.
+    pub deceleration_margin: f64,
     /// The largest band violation after the injection, m.
     pub peak_violation_m: f64,
     /// The recording of the stop, and what is wrong with it.
@@ -556,13 +563,22 @@ impl FaultRow {
                 .map_or(0.0, |s| s.v_mps.abs())
         };
         let speed_at_detection_mps = speed_at(detected_at.unwrap_or(at));
-        let deceleration_bound_mps2 = match stop {
+        // The drives' own ramp (0x6085 as they hold it) gives the stop's duration; the bound
+        // on the deceleration is the robot's `drives.quick_stop_mps2` when it sets one.
+        let stop_ramp_mps2 = match stop {
             Some(StopKind::Quick) => record.quick_stop_mps2[0].min(record.quick_stop_mps2[1]),
             _ => config.controller.limits.stop_deceleration,
         };
-        let ramp = Duration::from_secs_f64(
-            speed_at_detection_mps / deceleration_bound_mps2.max(f64::MIN_POSITIVE),
-        );
+        let deceleration_bound_mps2 = match (stop, config.drives.quick_stop_mps2) {
+            (Some(StopKind::Quick), Some(bound)) => bound,
+            _ => stop_ramp_mps2,
+        };
+        let quick_stop_margin = match (stop, config.drives.quick_stop_mps2) {
+            (Some(StopKind::Quick), None) => QUICK_STOP_DECELERATION_MARGIN,
+            _ => 0.0,
+        };
+        let ramp =
+            Duration::from_secs_f64(speed_at_detection_mps / stop_ramp_mps2.max(f64::MIN_POSITIVE));
         let standstill_bound = stop_start_bound(&injected.spec.kind, config, record.period)
             + DETECTION_MARGIN
             + ramp
@@ -684,6 +700,7 @@ impl FaultRow {
             speed_at_detection_mps,
             max_deceleration_mps2,
             deceleration_bound_mps2,
+            deceleration_margin: quick_stop_margin,
             peak_violation_m,
             recording,
             program,
@@ -767,10 +784,7 @@ impl FaultRow {
 
     /// The deceleration bound's margin for this row's stop, a fraction of its deceleration.
     pub fn deceleration_margin(&self) -> f64 {
-        match self.stop {
-            Some(StopKind::Quick) => QUICK_STOP_DECELERATION_MARGIN,
-            _ => 0.0,
-        }
+        self.deceleration_margin
     }
 
     /// The row in Markdown (the columns of [`MATRIX_HEADER`]).

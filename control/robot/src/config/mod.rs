@@ -71,10 +71,19 @@ pub const REFERENCE_FEET_TIMEOUT_S: f64 = 0.25;
 
 /// Keys whose value in the reference robot ([`RobotConfig::example`], `rollator config
 /// defaults`) is not the default of the type that owns the key, with why.
-pub const REFERENCE_OVERRIDES: &[(&str, &str)] = &[(
-    "controller.estimator.feet_timeout",
-    "the controller's default 0.1 s is for a faster feet sensor; with the URG-04LX's 10 scans/s it must be at least 0.15 s",
-)];
+pub const REFERENCE_OVERRIDES: &[(&str, &str)] = &[
+    (
+        "drives.quick_stop_mps2",
+        "the most its user may be decelerated by a quick stop, about 0.3 g; the drives' 0x6085 is written below it",
+    ),
+    (
+        "controller.estimator.feet_timeout",
+        "the controller's default 0.1 s is for a faster feet sensor; with the URG-04LX's 10 scans/s it must be at least 0.15 s",
+    ),
+];
+
+/// `drives.quick_stop_mps2` of the reference robot, m/s².
+pub const REFERENCE_QUICK_STOP_MPS2: f64 = 3.0;
 
 /// Keys that are not set by default (absent means "not used" or "derived"), with what absence
 /// means; `rollator config defaults` lists them in its header.
@@ -84,8 +93,12 @@ pub const UNSET_BY_DEFAULT: &[(&str, &str)] = &[
         "torque feedback stays in per mille of the rated torque",
     ),
     (
+        "drives.quick_stop_mps2",
+        "no bound of the robot's own: each drive keeps its 0x6085 (or drives.<side>.quick_stop_deceleration)",
+    ),
+    (
         "drives.<side>.quick_stop_deceleration",
-        "the drive keeps its own 0x6085 quick stop deceleration",
+        "the drive keeps its own 0x6085 quick stop deceleration (or drives.quick_stop_mps2 sets it)",
     ),
     (
         "laser.steps",
@@ -204,6 +217,8 @@ impl RobotConfig {
                 track_width_m: defaults::track_width_m(),
                 max_wheel_speed_rad_s: defaults::max_wheel_speed_rad_s(),
                 velocity_time_constant_s: defaults::velocity_time_constant_s(),
+                quick_stop_mps2: None,
+                quick_stop_tracking_margin: defaults::quick_stop_tracking_margin(),
                 left: Drive::new(1, 1),
                 right: Drive::new(2, -1),
             },
@@ -252,6 +267,7 @@ impl RobotConfig {
         };
         // The controller's default (0.1 s) suits a feet sensor faster than the URG-04LX's 10 Hz.
         config.controller.estimator.feet_timeout = REFERENCE_FEET_TIMEOUT_S;
+        config.drives.quick_stop_mps2 = Some(REFERENCE_QUICK_STOP_MPS2);
         crate::convert::fill_derived(&mut config);
         config
     }
@@ -358,6 +374,19 @@ pub struct Drives {
     /// response; over-estimating is safe, under-estimating is not (`docs/simulation.md`).
     #[serde(default = "defaults::velocity_time_constant_s")]
     pub velocity_time_constant_s: f64,
+    /// The most the robot may decelerate in the drives' own quick stop (the safety monitor's,
+    /// their watchdog's on a lost master, their fault reaction's), m/s² at the rim. The
+    /// program writes each drive's 0x6085 at `quick_stop_tracking_margin` below it: a wheel
+    /// lags the drive's ramp by its velocity loop and then catches up, harder than the ramp
+    /// for a moment. Unset: each drive keeps its own 0x6085 (or
+    /// `drives.<side>.quick_stop_deceleration`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub quick_stop_mps2: Option<f64>,
+    /// How far below `quick_stop_mps2` the drives' 0x6085 ramp is set, a fraction, 0..0.5.
+    /// Default 0.03 (the emulated drives' wheels overshoot their ramp by 1.6 to 1.9 %; measure
+    /// the robot's own drives).
+    #[serde(default = "defaults::quick_stop_tracking_margin")]
+    pub quick_stop_tracking_margin: f64,
     /// The left wheel's drive.
     pub left: Drive,
     /// The right wheel's drive.
@@ -908,6 +937,9 @@ pub(crate) mod defaults {
     }
     pub fn sdo_timeout_ms() -> u64 {
         100
+    }
+    pub fn quick_stop_tracking_margin() -> f64 {
+        0.03
     }
     pub fn quick_stop_option() -> i16 {
         6

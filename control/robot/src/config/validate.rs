@@ -485,6 +485,31 @@ impl RobotConfig {
                 ),
             ));
         }
+        if let Some(bound) = d.quick_stop_mps2 {
+            if !(bound.is_finite() && bound > 0.0 && bound <= 20.0) {
+                return Err(KeyError::new(
+                    "drives.quick_stop_mps2",
+                    format!("{bound} must be a deceleration in (0, 20] m/s^2"),
+                ));
+            }
+            for (side, drive) in [("left", &d.left), ("right", &d.right)] {
+                if drive.quick_stop_deceleration.is_some() {
+                    return Err(KeyError::new(
+                        format!("drives.{side}.quick_stop_deceleration"),
+                        "set together with drives.quick_stop_mps2, which sets 0x6085 itself: keep one of them",
+                    ));
+                }
+            }
+        }
+        if !(0.0..0.5).contains(&d.quick_stop_tracking_margin) {
+            return Err(KeyError::new(
+                "drives.quick_stop_tracking_margin",
+                format!(
+                    "{} must be a fraction in 0..0.5",
+                    d.quick_stop_tracking_margin
+                ),
+            ));
+        }
         d.left.check("drives.left", self)?;
         d.right.check("drives.right", self)?;
 

@@ -651,7 +651,7 @@ pub(crate) async fn diagnostics(
                     device,
                     DeviceCounters {
                         received: j.pairing.pairs,
-                        dropped: j.pairing.missed_pairs + j.pairing.counter_mismatches,
+                        dropped: j.pairing.missed_pairs,
                     },
                 );
             }

@@ -109,8 +109,9 @@ pub struct Jr3Health {
     pub last_sample: Option<Instant>,
     /// The newest sample is clipped on some axis.
     pub saturated: bool,
-    /// Sample pairs lost or mismatched (frame counter gaps and FORCES/MOMENTS mismatches)
-    /// so far; a decrease is taken as a driver restart.
+    /// Sample pairs lost so far (SYNCs answered by no pair, or steps of the frame counter;
+    /// a pair dropped because its FORCES and MOMENTS frames do not match is one of them,
+    /// counted once); a decrease is taken as a driver restart.
     pub counter_gaps: u64,
     /// Vertical force on this handle in the robot frame, N (the sign does not matter).
     pub vertical_force_n: f64,

@@ -205,11 +205,9 @@ impl fmt::Display for Fault {
             Fault::Jr3Saturated { handle } => {
                 write!(f, "{} handle JR3: saturated", handle.name())
             }
-            Fault::Jr3CounterGaps { handle, gaps } => write!(
-                f,
-                "{} handle JR3: {gaps} sample pairs lost (frame counter gaps)",
-                handle.name()
-            ),
+            Fault::Jr3CounterGaps { handle, gaps } => {
+                write!(f, "{} handle JR3: {gaps} sample pairs lost", handle.name())
+            }
             Fault::Jr3NotZeroed { handle } => {
                 write!(
                     f,
