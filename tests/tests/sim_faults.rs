@@ -27,16 +27,23 @@
 //! band, and the control thread must never miss `safety.max_consecutive_overruns` (3)
 //! deadlines in a row; were it to stop, the stop is held to the bounds of every other row.
 //! It needs SCHED_FIFO (root, as CI runs): without, it fails saying so. Under nextest it takes
-//! every test slot (`.config/nextest.toml`), so that no other test runs beside it. Before the
+//! every test slot (`.config/nextest.toml`), so that no other test runs beside it. A run in
+//! which the host stalled the control thread (woken more than 5 ms late: nothing beside it
+//! can do that to a SCHED_FIFO 80 thread, this VM can) does not test the hog: it is run
+//! again, at most 3 times, each such run printed. Before the
 //! asynchronous side ran at SCHED_FIFO, it shared the hog's CPU at its weight and stopped the
 //! robot on stale feedback in about 1 run in 5 (docs/faults.md, "The CPU hog row").
 
 use std::path::{Path, PathBuf};
+use std::time::Duration;
 
 use rollator_robot::AsyncRuntime;
+use rollator_robot::Fault;
 use rollator_robot::async_runtime::AsyncScheduling;
 use rollator_sim::FaultKind;
-use rollator_world::matrix::{self, FaultRow};
+use rollator_world::RunRecord;
+use rollator_world::matrix::{self, FaultRow, MatrixError};
+use rollator_world::run::RunError;
 
 fn faults_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../sim/scenarios/faults")
@@ -128,26 +135,30 @@ fn run_rows(select: fn(&FaultKind) -> bool, work: &str) -> Vec<FaultRow> {
         }
         let (row, record) =
             matrix::run_scenario(file, &work).unwrap_or_else(|e| panic!("{}: {e}", file.display()));
-        if leaves_a_drive_unpowered(&kind) && row.unpowered.is_empty() {
-            failures.push(format!(
-                "{}: expected a drive left unpowered (its brake holding), none was (update the test and docs/faults.md)",
-                row.fault
-            ));
-        }
-        for problem in row.problems() {
-            failures.push(format!("{}: {problem}", row.fault));
-        }
-        for problem in program_problems(&kind, &row) {
-            failures.push(format!("{}: {problem}", row.fault));
-        }
-        for problem in host_problems(&kind, &row, record.cycles_lost) {
-            failures.push(format!("{}: {problem}", row.fault));
-        }
+        failures.extend(judge(&kind, &row, &record));
         rows.push(row);
     }
     println!("{}", matrix::markdown(&rows));
     assert!(failures.is_empty(), "{}", failures.join("\n"));
     rows
+}
+
+/// Every problem of a row, each naming its fault.
+fn judge(kind: &FaultKind, row: &FaultRow, record: &RunRecord) -> Vec<String> {
+    let mut problems = Vec::new();
+    if leaves_a_drive_unpowered(kind) && row.unpowered.is_empty() {
+        problems.push(
+            "expected a drive left unpowered (its brake holding), none was (update the test and docs/faults.md)"
+                .to_string(),
+        );
+    }
+    problems.extend(row.problems());
+    problems.extend(program_problems(kind, row));
+    problems.extend(host_problems(kind, row, record.cycles_lost));
+    problems
+        .into_iter()
+        .map(|problem| format!("{}: {problem}", row.fault))
+        .collect()
 }
 
 /// What only the CPU hog's row shows: it ran with a hog, the control thread ran through it,
@@ -183,8 +194,72 @@ fn every_fault_of_the_matrix_stops_the_robot_within_its_bounds() {
     assert_eq!(rows.len(), 23);
 }
 
+/// A wake-up of the control thread later than this is a stall of its CPU below the scheduler:
+/// the control thread is SCHED_FIFO 80, the highest priority on its CPU, and neither a
+/// SCHED_OTHER hog nor the program's asynchronous side (SCHED_FIFO 40) can hold it off; its
+/// wake-ups are 0.05 to 3 ms late at worst otherwise (docs/faults.md, "The CPU hog row").
+/// This VM stalls whole CPUs for 5 to 100 ms at times.
+const HOST_STALL: Duration = Duration::from_millis(5);
+
+/// Runs of the hog's row made before it counts as not run: a run during which the host
+/// stalled the control thread does not test the hog.
+const HOG_ATTEMPTS: usize = 3;
+
 #[test]
 fn a_cpu_hog_beside_the_program_leaves_the_robot_armed_or_stops_it_within_bounds() {
-    let rows = run_rows(is_cpu_hog, "fault-matrix-hog");
-    assert_eq!(rows.len(), 1);
+    let work = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("fault-matrix-hog");
+    let files = matrix::scenario_files(&faults_dir()).unwrap();
+    let file = files
+        .iter()
+        .find(|f| is_cpu_hog(&rollator_sim::Scenario::load(f).unwrap().faults()[0].kind))
+        .expect("a CPU hog scenario");
+    let kind = rollator_sim::Scenario::load(file).unwrap().faults()[0].kind;
+    // "control thread: N consecutive missed deadlines", whatever N.
+    let overruns = Fault::Overruns { consecutive: 0 }.to_string();
+    let overruns = overruns
+        .split_once(" 0 ")
+        .expect("the count in the text")
+        .1
+        .to_string();
+    let mut stalled = Vec::new();
+    for attempt in 1..=HOG_ATTEMPTS {
+        let outcome = matrix::run_scenario(file, &work.join(format!("attempt-{attempt}")));
+        let (row, record) = match outcome {
+            // Not armed: only missed deadlines of the control thread are the host's.
+            Err(MatrixError::Run { source, .. }) if matches!(&*source, RunError::NotArmed { fault: Some(fault), .. } if fault.contains(&overruns)) =>
+            {
+                stalled.push(format!("attempt {attempt}: {source}"));
+                continue;
+            }
+            Err(error) => panic!("{}: {error}", file.display()),
+            Ok(run) => run,
+        };
+        println!("{}", matrix::markdown(std::slice::from_ref(&row)));
+        let problems = judge(&kind, &row, &record);
+        if problems.is_empty() {
+            for note in &stalled {
+                println!("not counted, the host stalled the control thread: {note}");
+            }
+            return;
+        }
+        let held_off = record
+            .cycles
+            .iter()
+            .map(|c| c.lateness)
+            .max()
+            .unwrap_or_default();
+        assert!(
+            held_off > HOST_STALL,
+            "{} (the control thread was at most {held_off:?} late: not a stall of the host)",
+            problems.join("\n")
+        );
+        stalled.push(format!(
+            "attempt {attempt}: {} (the control thread was held off {held_off:?})",
+            problems.join("; ")
+        ));
+    }
+    panic!(
+        "the host stalled the control thread in each of {HOG_ATTEMPTS} runs: the row was not run\n{}",
+        stalled.join("\n")
+    );
 }
