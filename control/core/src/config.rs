@@ -188,6 +188,14 @@ pub struct EstimatorConfig {
     /// The distance bounds are tightened by this many standard deviations of the feet estimate
     /// (0: use the estimate as if exact).
     pub confidence: f64,
+    /// Each measurement's correction of the feet estimate is handed to the controller over
+    /// this many measurement spacings (the measured average), so the feet it sees move
+    /// continuously instead of jumping at every scan; 0: at once. Default 0.5: the smooth
+    /// policy's largest velocity step at a 10 Hz laser falls from 0.21 to 0.03 m/s, and the
+    /// classical policy, which has no margin for the correction not yet shown, stays within
+    /// the band's 5 mm (a whole spacing took it to 5.1 mm in the forward fall at 40 Hz;
+    /// `docs/simulation.md`).
+    pub correction_blend: f64,
 }
 
 impl Default for EstimatorConfig {
@@ -199,6 +207,7 @@ impl Default for EstimatorConfig {
             process_noise: 0.01,
             maneuver_process_noise: 0.3,
             confidence: 2.0,
+            correction_blend: 0.5,
         }
     }
 }
@@ -381,6 +390,7 @@ impl ControllerConfig {
         positive("estimator.process_noise", e.process_noise)?;
         positive("estimator.maneuver_process_noise", e.maneuver_process_noise)?;
         non_negative("estimator.confidence", e.confidence)?;
+        non_negative("estimator.correction_blend", e.correction_blend)?;
         let s = &self.supervisor;
         positive("supervisor.epsilon", s.epsilon)?;
         positive("supervisor.barrier_rate", s.barrier_rate)?;

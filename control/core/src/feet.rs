@@ -347,6 +347,41 @@ pub(crate) struct FeetEstimator {
     arrival_age: f64,
     interval: f64,
     maneuvers: u64,
+    /// What the controller was shown just before the latest measurement, less the new
+    /// estimate then (odometry frame): handed over to the new estimate over the blend span.
+    blend: CorrectionBlend,
+}
+
+/// A measurement's correction spread over time: the controller is shown the new estimate plus
+/// `(1 - w)` of what it was shown before less the new estimate, `w` rising from 0 to 1 over
+/// `span` from `at`. The shown feet then move continuously instead of jumping at every
+/// measurement (at a 10 Hz laser the jumps were the largest velocity steps of the barrier
+/// policy, `docs/simulation.md`).
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
+struct CorrectionBlend {
+    #[serde(with = "crate::state::optional_stamp")]
+    at: Option<Instant>,
+    span: f64,
+    position: [f64; 2],
+    velocity: [f64; 2],
+}
+
+impl CorrectionBlend {
+    /// The share of the old offset still shown at `now`, and the offset then (position
+    /// carried along by its velocity).
+    fn offset(&self, now: Instant) -> Option<(f64, [f64; 2], [f64; 2])> {
+        let at = self.at?;
+        let elapsed = now.saturating_duration_since(at).as_secs_f64();
+        if elapsed >= self.span {
+            return None;
+        }
+        let left = 1.0 - elapsed / self.span;
+        let position = [
+            self.position[0] + self.velocity[0] * elapsed,
+            self.position[1] + self.velocity[1] * elapsed,
+        ];
+        Some((left, position, self.velocity))
+    }
 }
 
 impl FeetEstimator {
@@ -363,6 +398,7 @@ impl FeetEstimator {
             arrival_age: 0.0,
             interval: 0.0,
             maneuvers: 0,
+            blend: CorrectionBlend::default(),
         }
     }
 
@@ -443,11 +479,13 @@ impl FeetEstimator {
             self.track = Some(Track::new(world, r, stamp));
             self.arrival_age = arrival_age;
             self.interval = 0.0;
-        } else if let Some(track) = &mut self.track {
+            self.blend = CorrectionBlend::default();
+        } else if let Some(mut track) = self.track {
             let Some(gap) = stamp.checked_duration_since(track.at) else {
                 // Older than what the track already holds: out of order, ignored.
                 return false;
             };
+            let shown = self.shown_world(&track, now);
             let dt = gap.as_secs_f64();
             self.arrival_age += TIMING_SMOOTHING * (arrival_age - self.arrival_age);
             self.interval += TIMING_SMOOTHING * (dt - self.interval);
@@ -455,6 +493,19 @@ impl FeetEstimator {
             if track.probability[1] > MANEUVER_PROBABILITY {
                 self.maneuvers += 1;
             }
+            let span = self.config.correction_blend * self.interval;
+            self.blend = if span > 0.0 {
+                let (position, velocity) = self.estimate_world(&track, now);
+                CorrectionBlend {
+                    at: Some(now),
+                    span,
+                    position: [shown.0[0] - position[0], shown.0[1] - position[1]],
+                    velocity: [shown.1[0] - velocity[0], shown.1[1] - velocity[1]],
+                }
+            } else {
+                CorrectionBlend::default()
+            };
+            self.track = Some(track);
         }
         self.latest_stamp = Some(stamp);
         self.since_new = 0.0;
@@ -469,6 +520,26 @@ impl FeetEstimator {
         ]
     }
 
+    /// The track's estimate predicted to `now`, odometry frame: position and velocity.
+    fn estimate_world(&self, track: &Track, now: Instant) -> ([f64; 2], [f64; 2]) {
+        let age = now.saturating_duration_since(track.at).as_secs_f64();
+        let [x, y] = track.predicted(age, self.noise());
+        ([x.position, y.position], [x.velocity, y.velocity])
+    }
+
+    /// What the controller is shown at `now`, odometry frame: the estimate plus what is left
+    /// of the blended correction.
+    fn shown_world(&self, track: &Track, now: Instant) -> ([f64; 2], [f64; 2]) {
+        let (mut position, mut velocity) = self.estimate_world(track, now);
+        if let Some((left, offset, offset_velocity)) = self.blend.offset(now) {
+            for axis in 0..2 {
+                position[axis] += left * offset[axis];
+                velocity[axis] += left * offset_velocity[axis];
+            }
+        }
+        (position, velocity)
+    }
+
     /// The track predicted to `now`, in the robot frame of now.
     ///
     /// The position's spread is the larger of its spread now and at the age the estimate
@@ -477,12 +548,12 @@ impl FeetEstimator {
     /// jump at every scan, and never below what is known now.
     fn now_from(&self, track: Track, now: Instant) -> FeetNow {
         let age = now.saturating_duration_since(track.at);
-        let [x, y] = track.predicted(age.as_secs_f64(), self.noise());
+        let (position, velocity) = self.shown_world(&track, now);
         let horizon = (self.arrival_age + self.interval).max(age.as_secs_f64());
         let [hx, hy] = track.predicted(horizon, self.noise());
         FeetNow {
-            position: self.pose.to_robot([x.position, y.position]),
-            velocity: self.pose.rotate_to_robot([x.velocity, y.velocity]),
+            position: self.pose.to_robot(position),
+            velocity: self.pose.rotate_to_robot(velocity),
             position_sd: hx.pp.max(hy.pp).max(0.0).sqrt(),
             age,
         }
@@ -521,6 +592,19 @@ mod tests {
         seconds: f64,
     ) -> Vec<(f64, [f64; 2], FeetUpdate)> {
         let mut estimator = FeetEstimator::new(config());
+        replay(&mut estimator, robot_v, human_v, x0, rate, latency, seconds)
+    }
+
+    /// [`run`] with a given estimator.
+    fn replay(
+        estimator: &mut FeetEstimator,
+        robot_v: f64,
+        human_v: impl Fn(f64) -> f64,
+        x0: f64,
+        rate: f64,
+        latency: f64,
+        seconds: f64,
+    ) -> Vec<(f64, [f64; 2], FeetUpdate)> {
         let mut human_x = x0;
         let mut history: Vec<(f64, f64)> = Vec::new(); // (t, relative x)
         let mut next_sample = 0.0;
@@ -604,16 +688,54 @@ mod tests {
         assert!(error_at(2.9).abs() < 1e-3);
         // The estimate runs ahead of the stopped user for a few samples (the robot would think
         // the user closer than they are), by at most the distance walked in 35 ms, and the
-        // manoeuvring model has caught up 110 ms after the stop (measured: at most
-        // 24 mm at 41 ms, 1.2 mm at 110 ms).
+        // manoeuvring model has caught up 110 ms after the stop, and what the controller is
+        // shown one measurement spacing (8 ms) later (measured without the correction blend:
+        // at most 24 mm at 41 ms, 1.2 mm at 110 ms).
         for k in 0..1000 {
             let t = 3.0 + k as f64 * DT;
             let error = error_at(t).abs();
             assert!(error < 0.8 * 0.035, "t = {t}: {error}");
-            if t > 3.11 {
+            if t > 3.12 {
                 assert!(error < 0.002, "t = {t}: {error}");
             }
         }
+    }
+
+    #[test]
+    fn at_a_10_hz_laser_the_shown_feet_move_without_jumps_and_catch_up_before_the_next_scan() {
+        // A user stopping dead in front of a 10 Hz laser (80 ms latency): each scan corrects
+        // the estimate by up to centimetres.
+        let walk = |t: f64| if t < 3.0 { 0.8 } else { 0.0 };
+        let blended = run(0.0, walk, -0.45, 10.0, 0.08, 4.0);
+        let stepped = {
+            let mut e = FeetEstimator::new(EstimatorConfig {
+                correction_blend: 0.0,
+                ..config()
+            });
+            replay(&mut e, 0.0, walk, -0.45, 10.0, 0.08, 4.0)
+        };
+        let largest_jump = |out: &[(f64, [f64; 2], FeetUpdate)]| {
+            out.windows(2)
+                .skip(1000)
+                .filter_map(|w| Some((w[0].2.feet?.position[0], w[1].2.feet?.position[0])))
+                .map(|(a, b)| (b - a).abs())
+                .fold(0.0, f64::max)
+        };
+        let (jump_blended, jump_stepped) = (largest_jump(&blended), largest_jump(&stepped));
+        // Stepped: a scan moves the shown feet by 132 mm in one cycle (the stop seen 80 ms
+        // late). Blended (the default half spacing): no cycle by more than 3.5 mm (the walk's
+        // 0.8 mm and the correction spread over 50 ms).
+        assert!(jump_stepped > 0.1, "{jump_stepped}");
+        assert!(
+            jump_blended < 0.005,
+            "{jump_blended} (stepped {jump_stepped})"
+        );
+        // The blended view hands each correction over before the next scan: one second after
+        // the stop it is the estimate again but for a part of the last scan's correction, a
+        // tenth of a millimetre by then.
+        let at_end = |out: &[(f64, [f64; 2], FeetUpdate)]| out.last().unwrap().2.feet.unwrap();
+        let (a, b) = (at_end(&blended), at_end(&stepped));
+        assert!((a.position[0] - b.position[0]).abs() < 2e-4, "{a:?} {b:?}");
     }
 
     #[test]
