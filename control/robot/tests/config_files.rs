@@ -250,6 +250,26 @@ fn parse_errors_say_where() {
     // The serde error is kept as the source.
     assert!(std::error::Error::source(&e).is_some());
 
+    // Keys that are not bare TOML keys are named as TOML quotes them (found by the
+    // robot_config fuzz target: an empty key was refused naming no key at all).
+    for (line, named) in [
+        ("'' = 3", "\"\""),
+        ("'a b' = 3", "\"a b\""),
+        ("[drives.left]\n'x.y' = 3", "drives.left.\"x.y\""),
+    ] {
+        let table = line.lines().next().filter(|l| l.starts_with('['));
+        let text = match table {
+            Some(header) => example_text().replace(&format!("{header}\n"), &format!("{line}\n")),
+            None => format!("{line}\n{}", example_text()),
+        };
+        let e = RobotConfig::parse(&text, "rollator.toml").unwrap_err();
+        assert_eq!(e.key(), Some(named), "{e}");
+        assert!(
+            e.to_string().contains(&format!(": {named}: unknown key")),
+            "{e}"
+        );
+    }
+
     let e = RobotConfig::parse("[drives\nnode = 1\n", "broken.toml").unwrap_err();
     match e {
         ConfigError::Syntax { line, .. } => assert_eq!(line, 1),

@@ -71,8 +71,7 @@ pub(crate) fn parse(text: &str, origin: &str) -> Result<RobotConfig, ConfigError
     }
     let deserializer = toml::de::Deserializer::parse(text).map_err(syntax)?;
     serde_path_to_error::deserialize(deserializer).map_err(|e| {
-        let path = e.path().to_string();
-        let path = if path == "." { String::new() } else { path };
+        let path = toml_path(e.path());
         let inner = e.into_inner();
         let line = line_of(inner.span());
         let message = inner.message().trim().to_string();
@@ -102,6 +101,37 @@ pub(crate) fn parse(text: &str, origin: &str) -> Result<RobotConfig, ConfigError
             .with_source(inner)
             .into_config_error(origin, line)
     })
+}
+
+/// `path` as the dotted key a person writes in the file: `serde_path_to_error`'s form, but a
+/// key that is not a bare TOML key (empty, or with dots, spaces, quotes) quoted as TOML quotes
+/// it, so that the refusal of `"" = 3` names `""` rather than nothing. The root: empty.
+fn toml_path(path: &serde_path_to_error::Path) -> String {
+    use serde_path_to_error::Segment;
+    let bare = |key: &str| {
+        !key.is_empty()
+            && key
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
+    };
+    let mut out = String::new();
+    for segment in path {
+        let text = match segment {
+            Segment::Seq { index } => {
+                out.push_str(&format!("[{index}]"));
+                continue;
+            }
+            Segment::Map { key } | Segment::Enum { variant: key } if !bare(key) => {
+                format!("{key:?}")
+            }
+            other => other.to_string(),
+        };
+        if !out.is_empty() {
+            out.push('.');
+        }
+        out.push_str(&text);
+    }
+    out
 }
 
 /// The field name in "missing field `name`".
